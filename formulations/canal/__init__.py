@@ -1,0 +1,81 @@
+"""Canal formulation plugin: the thesis' irrigation canals with robots in the loop.
+
+``CanalFormulation(network="1d").build("1S")`` gives the :class:`~mpcbench.problem.Problem`
+of Table 5.1's row "1 robot S". Scenarios: ``none``, ``1S``, ``2S``, ``1SA``, ``2SA``.
+Networks: the presets ``1d`` and ``2d`` or a TOML file (see :mod:`.network`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from formulations.canal.defaults import DEFAULTS, CanalSettings
+from formulations.canal.model import SCENARIOS, CanalModel, Scenario
+from formulations.canal.network import Network, preset_names
+from formulations.canal.simulation import CanalEstimator, CanalPlant
+from mpcbench.errors import UnknownPluginError
+from mpcbench.problem import MetricSpec, Problem
+
+__all__ = ["CanalFormulation", "CanalSettings", "Network", "SCENARIOS", "Scenario"]
+
+#: scenarios of the thesis' tables per network preset
+TABLE_SCENARIOS = {"1d": ("none", "1S", "2S", "1SA", "2SA"), "2d": ("none", "1S", "1SA", "2SA")}
+
+
+class CanalFormulation:
+    """Irrigation canal SMPC (thesis chapters 4–5) on a given network.
+
+    Parameters
+    ----------
+    network
+        Preset name (``"1d"``, ``"2d"``) or path to a network TOML file.
+    settings
+        Overrides of :class:`~formulations.canal.defaults.CanalSettings` by name.
+    """
+
+    name = "canal"
+    description = "irrigation canal networks with sensing/actuating robots (thesis ch. 4-5)"
+
+    def __init__(self, network: str | Path = "1d", settings: dict[str, Any] | None = None):
+        self.network = Network.load(network)
+        self.settings: CanalSettings = DEFAULTS.with_overrides(settings)
+
+    @staticmethod
+    def scenarios() -> dict[str, str]:
+        return {k: v.description for k, v in SCENARIOS.items()}
+
+    @staticmethod
+    def networks() -> list[str]:
+        return preset_names()
+
+    def model(self, scenario: str) -> CanalModel:
+        if scenario not in SCENARIOS:
+            raise UnknownPluginError(
+                f"unknown canal scenario {scenario!r}; choose from {', '.join(SCENARIOS)}"
+            )
+        return CanalModel(self.network, SCENARIOS[scenario], self.settings)
+
+    def build(self, scenario: str) -> Problem:
+        model = self.model(scenario)
+        net = self.network
+        nrd = model.n_r * model.d
+        travel = tuple(tuple(range(j * model.d, (j + 1) * model.d)) for j in range(model.n_r))
+        del nrd
+        return Problem(
+            formulation=self.name,
+            scenario=scenario,
+            ocp=model.ocp(),
+            plant=CanalPlant(model),
+            estimator=CanalEstimator(model),
+            metrics=MetricSpec(
+                names=tuple(net.pool_names),
+                reference=net.pool_array("reference"),
+                upper=net.pool_array("max"),
+                travel_groups=travel,
+            ),
+            sampling_time=self.settings.dt,
+            duration=self.settings.duration,
+            info={"network": net.name, "settings": self.settings.as_dict(),
+                  "pool_positions": net.positions.tolist()},
+        )

@@ -1,0 +1,103 @@
+"""Every number of the canal SMPC in one place: the thesis' values and our defaults.
+
+Values the thesis gives (§4.3–§5.2) are marked *thesis*. The rest the thesis
+leaves open; they are chosen so that uncertainty matters: an unvisited pool's
+predicted variance reaches the chance constraint's margin in about 200 s, a robot
+crosses the 1D network in 20 s, so in scenario ``1S`` the robot has to patrol.
+
+Numerical choices are explained where they are made:
+
+* ``eps = 0.04`` and ``dt = 1 s``: the variance equation (4.12) has slope
+  ``∂v̇/∂v = B_σ² P / √ε`` at its floor; explicit Euler keeps every variance above
+  ``v_min`` exactly when ``Δτ |B_σ²| / √ε < 1`` (here 0.5). The model checks this
+  when it is built. With the thesis-like ``ε = 1e-4`` the slope is −10 and Euler
+  steps drive variances negative.
+* ``variance_floor``: the CDF (4.29) uses a smoothly floored variance, so a
+  solver's iterate with a negative variance still gets a finite probability.
+* ``barrier_delta``: the log barrier (4.31) is exact above ``Π p − θ = δ`` and
+  quadratic below, so it is finite everywhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from mpcbench.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class CanalSettings:
+    """Weights, model constants and numerical settings of the canal SMPC."""
+
+    # --- cost (4.35), thesis §5.1
+    q_l: float = 0.1  # thesis: level tracking weight
+    q_v: float = 1e-7  # thesis: distance-times-variance weight
+    r_r: float = 0.1  # thesis: robot velocity (quartic) weight
+    r_p: float = 0.1  # thesis: gate flow weight
+    gamma: float = 0.1  # thesis: barrier weight
+    # --- variance model (4.12)-(4.20)
+    b_sigma: float = -0.1  # thesis: B_σ² = −0.1 I
+    eps: float = 0.04  # ε of the smooth sign (4.14)
+    v_min: float = 1e-3  # variance the robot resets a pool to (4.13)
+    alpha: float = 0.01  # α of the smoothed norm (4.19)
+    R: float = 1.0  # potential radius (4.15)
+    potential_saturation: float = 1e3  # cap of (d/R)² inside the quartic
+    variance_floor: float = 5e-4  # smooth floor of σ² in (4.29)
+    # --- chance constraint (4.29)-(4.31)
+    theta: float = 0.8  # joint satisfaction probability
+    barrier_delta: float = 0.01  # relaxed-barrier threshold
+    # --- measurement and actuation (3.3)-(3.6)
+    L: float = 1.0  # proximity length
+    T_obs: float = 2.0  # measurement time constant (3.4), s
+    # --- robots (4.21)
+    robot_speed: float = 1.0  # |u_r| bound per axis, units/s
+    # --- time
+    dt: float = 1.0  # sampling time = shooting interval, s
+    N: int = 30  # intervals in the horizon (T = N dt = 30 s)
+    duration: float = 2000.0  # closed-loop length, s (thesis §5)
+    # --- initial controller state
+    variance0: float = 0.01  # initial predicted variance of every pool
+
+    def __post_init__(self) -> None:
+        positive = ("eps", "v_min", "R", "L", "T_obs", "robot_speed", "dt", "barrier_delta",
+                    "variance_floor", "potential_saturation", "duration")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"canal setting {name!r} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.theta < 1:
+            raise ConfigError(f"canal setting 'theta' must be in (0, 1), got {self.theta}")
+        if not (isinstance(self.N, int) and self.N >= 1):
+            raise ConfigError(f"canal setting 'N' must be an integer >= 1, got {self.N!r}")
+        if self.alpha <= 0 or self.alpha >= 1:
+            raise ConfigError(f"canal setting 'alpha' must be in (0, 1), got {self.alpha}")
+
+    def with_overrides(self, overrides: dict[str, Any] | None) -> CanalSettings:
+        """A copy with ``overrides`` applied; unknown keys are a :class:`ConfigError`."""
+        if not overrides:
+            return self
+        known = {f.name: f.type for f in fields(self)}
+        unknown = sorted(set(overrides) - set(known))
+        if unknown:
+            raise ConfigError(
+                f"unknown canal setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
+        cast = {k: (int(v) if k == "N" else float(v)) for k, v in overrides.items()}
+        return replace(self, **cast)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+DEFAULTS = CanalSettings()
+
+# Per-pool defaults for network files that leave them out.
+POOL_DEFAULTS: dict[str, float] = {
+    "area": 1.0,  # m² per level unit: flows are in level units per second
+    "reference": 10.0,  # thesis: x_ref
+    "max": 11.0,  # thesis: x_max
+    "level0": 10.0,  # initial true level
+    "disturbance_mean": -1e-3,  # net withdrawal/evaporation, level units per s
+    "disturbance_variance": 1e-3,  # level² per s (Wiener increment variance rate)
+}
+GATE_DEFAULTS: dict[str, float] = {"flow_min": 0.0, "flow_max": 0.05}

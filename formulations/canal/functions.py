@@ -1,0 +1,123 @@
+"""The smooth building blocks of the canal SMPC, each one thesis equation.
+
+Every function takes CasADi SX (or plain floats) and is defined, finite and
+differentiable for *every* real argument, because solvers step anywhere: the
+variance is floored smoothly before any square root, the quartic potential is
+saturated before it can overflow, and the log barrier is extended quadratically
+below a small threshold.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import casadi as ca
+
+SQRT2 = math.sqrt(2.0)
+
+
+def squared_distance(robot: Sequence, point: Sequence[float]) -> ca.SX:
+    """Squared Euclidean distance between a robot position and a fixed point."""
+    if isinstance(robot, ca.SX):
+        robot = [robot[i] for i in range(robot.numel())]
+    return sum((r - m) ** 2 for r, m in zip(robot, point, strict=True))
+
+
+def proximity(d2, L: float):
+    """Proximity of a robot to a measurement or actuation point, (3.3)/(3.5).
+
+    ``ρ = L / sqrt(L² + d²)``: 1 at the point, decaying as ``L / d`` far away.
+    """
+    return L / ca.sqrt(L**2 + d2)
+
+
+def combine_proximities(values: Sequence):
+    """Proximity of a *team*: ``1 − Π_j (1 − ρ_j)``, the chance that some robot is close.
+
+    The thesis gives (3.3) for one robot; with several robots this keeps the value
+    in [0, 1], smooth, and equal to (3.3) for a single robot.
+    """
+    out = 1.0
+    for v in values:
+        out = out * (1.0 - v)
+    return 1.0 - out
+
+
+def smooth_sign(z, z_min: float, eps: float):
+    """Smooth sign ``ssgn(z, z_min) = (z − z_min) / sqrt(ε + (z − z_min)²)``, (4.14)."""
+    d = z - z_min
+    return d / ca.sqrt(eps + d**2)
+
+
+def smoothed_norm(z, alpha: float):
+    """``‖z‖_α = sqrt(z² + α)``, (4.19)."""
+    return ca.sqrt(z**2 + alpha)
+
+
+def smooth_min2(a, b, alpha: float):
+    """Binary smooth minimum ``ψ(a, b) = (a + b − ‖a − b‖_α) / 2``, (4.18)."""
+    return (a + b - smoothed_norm(a - b, alpha)) / 2
+
+
+def smooth_min(values: Sequence, alpha: float):
+    """Smooth minimum by the left fold of (4.16)–(4.17)/(4.20)."""
+    if len(values) == 0:
+        raise ValueError("smooth_min needs at least one value")
+    m = values[0]
+    for v in values[1:]:
+        m = smooth_min2(m, v, alpha)
+    return m
+
+
+def saturate(r, r_max: float):
+    """Smooth saturation ``r_max · tanh(r / r_max)``: ≈ r for r ≪ r_max, never above r_max."""
+    return r_max * ca.tanh(r / r_max)
+
+
+def potential(robot_d2: Sequence, R: float, alpha: float, r_max: float = 1e3):
+    """Variance-reset potential ``P = 1 / (1 + smin_j((d_j / R)⁴))``, (4.15).
+
+    ``robot_d2`` holds each robot's squared distance to the measurement point.
+    The quartic is computed as the square of the saturated ``d²/R²`` so that it
+    stays below ``r_max²`` (P ≥ 1/(1 + r_max²)) and cannot overflow; below
+    ``d²/R² ≈ 10`` the saturation changes P by less than 1e-4 relative.
+    """
+    quartics = [saturate(d2 / R**2, r_max) ** 2 for d2 in robot_d2]
+    return 1.0 / (1.0 + smooth_min(quartics, alpha))
+
+
+def smooth_max(a, b, delta: float):
+    """Smooth maximum ``(a + b + sqrt((a − b)² + δ²)) / 2`` ≥ max(a, b)."""
+    return (a + b + ca.sqrt((a - b) ** 2 + delta**2)) / 2
+
+
+def safe_variance(v, floor: float):
+    """Variance floored smoothly at ``floor`` (≥ floor, = v well above it)."""
+    return smooth_max(v, floor, floor)
+
+
+def satisfaction_probability(mean, variance, x_max: float, floor: float):
+    """``p_i = (1 + erf((x_max − μ) / sqrt(2 σ²))) / 2``, (4.29), on a floored variance."""
+    sigma2 = safe_variance(variance, floor)
+    return 0.5 * (1.0 + ca.erf((x_max - mean) / ca.sqrt(2.0 * sigma2)))
+
+
+def relaxed_log(z, delta: float):
+    """``log z`` for ``z ≥ δ``, extended below δ by its second-order Taylor polynomial.
+
+    The extension matches value, slope and curvature at δ (the relaxed barrier of
+    Hauser & Saccon / Feller & Ebenbauer with k = 2), so ``−γ relaxed_log`` is C²,
+    finite and convex for every real ``z``.
+    """
+    zs = ca.fmax(z, delta)  # keeps log's argument positive in both branches
+    taylor = math.log(delta) + (z - delta) / delta - (z - delta) ** 2 / (2 * delta**2)
+    return ca.if_else(z >= delta, ca.log(zs), taylor)
+
+
+def chance_barrier(probabilities: Sequence, theta: float, gamma: float, delta: float):
+    """Joint chance-constraint barrier ``−γ log(Π_i p_i − θ)``, (4.30)–(4.31), relaxed."""
+    prod = 1.0
+    for p_i in probabilities:
+        prod = prod * p_i
+    return -gamma * relaxed_log(prod - theta, delta)

@@ -1,0 +1,292 @@
+"""Canal networks as data, and the linear model (4.1)–(4.7) built from them.
+
+A network file (TOML) lists pools and gates::
+
+    name = "my-canal"
+    dimension = 1                      # robots move on a line (1) or in the plane (2)
+    robot_starts = [[1.25, 0.0]]       # one entry per robot that a scenario may use
+    robot_bounds = [[-10, 0], [10, 0]] # optional: lower and upper corner, default bbox
+
+    [[pools]]
+    name = "P1"
+    position = [-10.0, 0.0]
+    # optional: area, reference, max, level0, disturbance_mean, disturbance_variance,
+    #           measurement = [x, y]   (default: the pool's position)
+
+    [[gates]]
+    name = "inflow"
+    from = "outside"                   # or a pool name
+    to = "P1"                          # or "outside"
+    # optional: flow_min, flow_max, actuation = [x, y]
+
+**The model.** The thesis' Appendix A (its matrices) is not available, so the
+model is built from this description. Each pool is an integrator of its net
+inflow: with ``q_j`` the flow through gate ``j`` and ``A_i`` the pool's surface
+area, ``A_i ẋ_i = Σ_{j into i} q_j − Σ_{j out of i} q_j + w_i``. In the form of
+(4.4): ``A_p = 0`` (no self-dynamics; the connection states of (4.3) are not
+modelled, flows act at once), ``B_p[i, j] = ±1 / A_i`` (the signed incidence
+matrix scaled by area) and ``F_p = I`` (disturbances are given in level units per
+second, so their mean and variance apply to the levels directly).
+A gate's actuation point defaults to its upstream pool (its downstream pool for
+an inflow from outside).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
+from mpcbench.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+OUTSIDE = "outside"
+Point = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class PoolSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    position: Point
+    area: float = Field(POOL_DEFAULTS["area"], gt=0)
+    reference: float = POOL_DEFAULTS["reference"]
+    max: float = POOL_DEFAULTS["max"]
+    level0: float = POOL_DEFAULTS["level0"]
+    disturbance_mean: float = POOL_DEFAULTS["disturbance_mean"]
+    disturbance_variance: float = Field(POOL_DEFAULTS["disturbance_variance"], ge=0)
+    measurement: Point | None = None
+
+    @model_validator(mode="after")
+    def _reference_below_max(self) -> PoolSpec:
+        if self.reference >= self.max:
+            raise ValueError(f"reference {self.reference} must be below max {self.max}")
+        return self
+
+
+class GateSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    name: str
+    from_: str = Field(alias="from")
+    to: str
+    flow_min: float = GATE_DEFAULTS["flow_min"]
+    flow_max: float = GATE_DEFAULTS["flow_max"]
+    actuation: Point | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> GateSpec:
+        if self.flow_min > self.flow_max:
+            raise ValueError(f"flow_min {self.flow_min} exceeds flow_max {self.flow_max}")
+        if self.from_ == self.to:
+            raise ValueError(f"gate connects {self.to!r} to itself")
+        return self
+
+
+class NetworkSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    description: str = ""
+    dimension: Literal[1, 2]
+    robot_starts: list[Point] = Field(min_length=1)
+    robot_bounds: list[Point] | None = Field(None, min_length=2, max_length=2)
+    pools: list[PoolSpec] = Field(min_length=1)
+    gates: list[GateSpec] = Field(min_length=1)
+
+
+@dataclass(frozen=True)
+class Network:
+    """A validated canal network (see the module docstring for the file format)."""
+
+    spec: NetworkSpec
+
+    # ----------------------------------------------------------- construction
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "network") -> Network:
+        try:
+            spec = NetworkSpec.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(_first_error(exc, source)) from None
+        net = cls(spec)
+        net._validate(source)
+        return net
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Network:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"network file {path} does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def preset(cls, name: str) -> Network:
+        """A shipped network: ``"1d"`` (§4.1.1) or ``"2d"`` (§4.1.2)."""
+        names = preset_names()
+        if name not in names:
+            raise ConfigError(f"unknown network preset {name!r}; shipped: {', '.join(names)}")
+        text = resources.files("formulations.canal").joinpath("networks", f"{name}.toml")
+        return cls.from_dict(tomllib.loads(text.read_text()), source=f"preset {name}")
+
+    @classmethod
+    def load(cls, name_or_path: str | Path) -> Network:
+        """A preset by name, or a network file by path."""
+        if str(name_or_path) in preset_names():
+            return cls.preset(str(name_or_path))
+        return cls.from_file(name_or_path)
+
+    def _validate(self, source: str) -> None:
+        names = [p.name for p in self.spec.pools]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ConfigError(f"{source}: pools: duplicate pool name(s) {sorted(dup)}")
+        gnames = [g.name for g in self.spec.gates]
+        gdup = {n for n in gnames if gnames.count(n) > 1}
+        if gdup:
+            raise ConfigError(f"{source}: gates: duplicate gate name(s) {sorted(gdup)}")
+        known = set(names) | {OUTSIDE}
+        for i, gate in enumerate(self.spec.gates):
+            for end, pool in (("from", gate.from_), ("to", gate.to)):
+                if pool not in known:
+                    raise ConfigError(
+                        f"{source}: gates[{i}] ({gate.name}).{end}: unknown pool {pool!r}; "
+                        f"use one of {', '.join(names)} or {OUTSIDE!r}"
+                    )
+        # every pool must be reachable from every other through gates (undirected)
+        adj = {n: set() for n in known}
+        for gate in self.spec.gates:
+            adj[gate.from_].add(gate.to)
+            adj[gate.to].add(gate.from_)
+        seen, todo = {names[0]}, [names[0]]
+        while todo:
+            for nxt in adj[todo.pop()] - seen:
+                seen.add(nxt)
+                todo.append(nxt)
+        cut_off = [n for n in names if n not in seen]
+        if cut_off:
+            raise ConfigError(
+                f"{source}: pools: {', '.join(cut_off)} not connected to {names[0]} by any "
+                "gate; add a gate or remove the pool"
+            )
+        lo, hi = self.robot_bounds
+        for j, start in enumerate(self.spec.robot_starts):
+            s = np.array(start[: self.dimension])
+            if np.any(s < lo) or np.any(s > hi):
+                raise ConfigError(
+                    f"{source}: robot_starts[{j}] = {start} lies outside robot_bounds "
+                    f"{lo.tolist()}..{hi.tolist()}"
+                )
+
+    # ------------------------------------------------------------- properties
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def dimension(self) -> int:
+        return self.spec.dimension
+
+    @property
+    def n_pools(self) -> int:
+        return len(self.spec.pools)
+
+    @property
+    def n_gates(self) -> int:
+        return len(self.spec.gates)
+
+    @property
+    def pool_names(self) -> list[str]:
+        return [p.name for p in self.spec.pools]
+
+    @property
+    def gate_names(self) -> list[str]:
+        return [g.name for g in self.spec.gates]
+
+    def pool_array(self, field: str) -> np.ndarray:
+        return np.array([getattr(p, field) for p in self.spec.pools], dtype=float)
+
+    @cached_property
+    def positions(self) -> np.ndarray:
+        """Pool positions, shape (n_pools, 2)."""
+        return np.array([p.position for p in self.spec.pools], dtype=float)
+
+    @cached_property
+    def measurement_points(self) -> np.ndarray:
+        """Measurement points in robot coordinates, shape (n_pools, dimension)."""
+        pts = [p.measurement or p.position for p in self.spec.pools]
+        return np.array(pts, dtype=float)[:, : self.dimension]
+
+    @cached_property
+    def actuation_points(self) -> np.ndarray:
+        """Gate actuation points in robot coordinates, shape (n_gates, dimension)."""
+        where = {p.name: p.position for p in self.spec.pools}
+        pts = []
+        for g in self.spec.gates:
+            if g.actuation is not None:
+                pts.append(g.actuation)
+            else:
+                pts.append(where[g.from_] if g.from_ != OUTSIDE else where[g.to])
+        return np.array(pts, dtype=float)[:, : self.dimension]
+
+    @cached_property
+    def robot_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corner of the robots' workspace (default: the pools' bbox)."""
+        if self.spec.robot_bounds is not None:
+            lo, hi = (np.array(b, dtype=float)[: self.dimension] for b in self.spec.robot_bounds)
+        else:
+            pts = self.measurement_points
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return lo, hi
+
+    @property
+    def robot_starts(self) -> np.ndarray:
+        return np.array(self.spec.robot_starts, dtype=float)[:, : self.dimension]
+
+    @cached_property
+    def B(self) -> np.ndarray:
+        """Input matrix ``B_p`` of (4.4): signed gate-pool incidence divided by area."""
+        index = {n: i for i, n in enumerate(self.pool_names)}
+        area = self.pool_array("area")
+        B = np.zeros((self.n_pools, self.n_gates))
+        for j, g in enumerate(self.spec.gates):
+            if g.from_ != OUTSIDE:
+                B[index[g.from_], j] -= 1.0 / area[index[g.from_]]
+            if g.to != OUTSIDE:
+                B[index[g.to], j] += 1.0 / area[index[g.to]]
+        return B
+
+    @property
+    def A(self) -> np.ndarray:
+        """State matrix ``A_p`` of (4.4): zero, pools are pure integrators."""
+        return np.zeros((self.n_pools, self.n_pools))
+
+    @property
+    def flow_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.array([g.flow_min for g in self.spec.gates], dtype=float)
+        hi = np.array([g.flow_max for g in self.spec.gates], dtype=float)
+        return lo, hi
+
+
+def preset_names() -> list[str]:
+    folder = resources.files("formulations.canal").joinpath("networks")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def _first_error(exc: ValidationError, source: str) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(part) for part in err["loc"]) or "(top level)"
+    extra = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{source}: {loc}: {err['msg']}{extra}"

@@ -1,0 +1,127 @@
+"""The closed loop: solve, apply the first input to the noisy plant, estimate, repeat.
+
+Per step ``k`` (see ``ARCHITECTURE.md``, data flow)::
+
+    guess = previous plan shifted one interval
+    sol   = solver.solve(x̂_k, p, guess)          # timed
+    u_k   = sol.U[0]               if sol succeeded
+          = fallback[0]            otherwise (the previous plan, shifted: the
+                                   "shifted previous plan" fallback), clipped to bounds
+    plant.step(u_k), estimator.update(u_k)       # Euler–Maruyama, (3.4), (4.12)
+
+**Fallback.** When a solve fails (any non-ok :class:`~mpcbench.solution.Status`),
+the loop applies the first input of the last successful plan shifted by the
+number of steps since it was computed (its tail repeated when exhausted); with
+no successful plan yet it applies the input bounds' point nearest zero. Each such
+step is counted in the trace column ``fallback``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from mpcbench.problem import Problem
+from mpcbench.solution import Solution, Solver, Status
+from mpcbench.transcription import Transcription
+
+
+@dataclass
+class RunResult:
+    """Step trace (one row per control step) of one closed-loop run."""
+
+    trace: pd.DataFrame
+    setup_time: float
+
+
+def _safe_input(problem: Problem) -> np.ndarray:
+    ocp = problem.ocp
+    return np.clip(np.zeros(ocp.nu), ocp.u_lb, ocp.u_ub)
+
+
+def run_closed_loop(
+    problem: Problem,
+    solver: Solver,
+    transcription: Transcription,
+    seed: int,
+    steps: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> pd.DataFrame:
+    """Run ``problem`` in closed loop with ``solver`` for ``steps`` control steps.
+
+    Parameters
+    ----------
+    seed
+        Seeds the run's one :class:`numpy.random.Generator` (plant noise only), so
+        the same seed, solver and problem give the same trace.
+    steps
+        Defaults to ``problem.steps`` (duration / sampling time).
+    progress
+        Called with the number of steps done, e.g. to advance a progress bar.
+    """
+    ocp = problem.ocp
+    dt = problem.sampling_time
+    steps = problem.steps if steps is None else int(steps)
+    rng = np.random.default_rng(seed)
+    plant, estimator = problem.plant, problem.estimator
+    plant.reset(rng)
+    solver.reset()
+    x = estimator.reset(plant)
+    p = ocp.p_default
+    guess: Solution | None = None
+    plan: Solution | None = None  # last successful plan
+    plan_age = 0
+    rows: list[dict[str, float]] = []
+    stage_cost = transcription.functions["stage_cost"]
+    x_names = [f"state_{n}" for n in ocp.state_names]
+    u_names = [f"input_{n}" for n in ocp.input_names]
+    for k in range(steps):
+        t0 = time.perf_counter()
+        sol = solver.solve(x, p, guess)
+        wall = time.perf_counter() - t0
+        ok = sol.status.ok and np.all(np.isfinite(sol.U[0]))
+        if ok:
+            plan, plan_age = sol, 0
+            u = sol.U[0]
+            guess = sol.shifted()
+        else:
+            plan_age += 1
+            if plan is not None:
+                u = plan.U[min(plan_age, len(plan.U) - 1)]
+                guess = plan.shifted() if plan_age == 1 else guess.shifted()
+            else:
+                u = _safe_input(problem)
+                guess = None
+        u = np.clip(u, ocp.u_lb, ocp.u_ub)
+        row: dict[str, float] = {"step": k, "time": k * dt}
+        row.update(plant.record())
+        row.update(zip(x_names, map(float, x), strict=True))
+        row.update(zip(u_names, map(float, u), strict=True))
+        row.update(
+            solve_time=float(sol.solve_time if np.isfinite(sol.solve_time) else wall),
+            iterations=int(sol.iterations),
+            status=sol.status.value,
+            fallback=not ok,
+            cost=float(sol.cost),
+            stage_cost=dt * float(stage_cost(x, u, p)),
+        )
+        for key, val in sol.extras.items():
+            if isinstance(val, (int, float, np.floating)):
+                row[f"extra_{key}"] = float(val)
+        rows.append(row)
+        plant.step(u, dt, rng)
+        x = estimator.update(u, plant, dt)
+        if progress is not None:
+            progress(k + 1)
+        if not np.all(np.isfinite(x)):
+            # the estimate itself broke: stop the run, keep what was recorded
+            rows[-1]["status"] = Status.NUMERICAL_ERROR.value
+            break
+    trace = pd.DataFrame(rows)
+    trace["status"] = trace["status"].astype("string")
+    return trace
+

@@ -1,0 +1,110 @@
+"""Compile CasADi functions to C once and cache the shared library on disk.
+
+The cache key is the SHA-256 of the generated C source (plus compiler flags), so
+the same problem is compiled once per machine, whichever process asks first.
+Where no C compiler is found, the functions are used through CasADi's virtual
+machine and a single warning says so.
+
+Environment
+-----------
+``MPCBENCH_CACHE``
+    Cache folder (default ``~/.cache/mpcbench``).
+``MPCBENCH_CC``
+    Compiler command (default ``gcc``, then ``cc``). ``none`` disables compilation.
+``MPCBENCH_CFLAGS``
+    Flags (default ``-O2 -fPIC -shared``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+_DEFAULT_FLAGS = "-O2 -fPIC -shared"
+_warned_no_compiler = False
+
+
+class NoCompilerWarning(UserWarning):
+    """Emitted once when functions run in CasADi's virtual machine instead of compiled C."""
+
+
+def cache_dir() -> Path:
+    path = Path(os.environ.get("MPCBENCH_CACHE", Path.home() / ".cache" / "mpcbench"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use, or ``None`` when there is none (or it is disabled)."""
+    wanted = os.environ.get("MPCBENCH_CC")
+    if wanted is not None:
+        if wanted.lower() in ("", "none", "0", "off"):
+            return None
+        return shutil.which(wanted)
+    for cand in ("gcc", "cc", "clang"):
+        found = shutil.which(cand)
+        if found:
+            return found
+    return None
+
+
+def _warn_no_compiler() -> None:
+    global _warned_no_compiler
+    if not _warned_no_compiler:
+        warnings.warn(
+            "no C compiler found (set MPCBENCH_CC or install gcc): CasADi functions run in "
+            "its virtual machine, which is several times slower",
+            NoCompilerWarning,
+            stacklevel=3,
+        )
+        _warned_no_compiler = True
+
+
+def compile_source(source: str, name: str) -> Path | None:
+    """Compile C ``source`` into a cached shared library; ``None`` without a compiler."""
+    cc = find_compiler()
+    if cc is None:
+        _warn_no_compiler()
+        return None
+    flags = os.environ.get("MPCBENCH_CFLAGS", _DEFAULT_FLAGS)
+    digest = hashlib.sha256((source + "\0" + flags).encode()).hexdigest()[:20]
+    lib = cache_dir() / f"{name}_{digest}.so"
+    if lib.exists():
+        return lib
+    with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
+        out = Path(tmp) / f"{name}.so"
+        cmd = [cc, *flags.split(), str(src), "-o", str(out), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            warnings.warn(
+                f"compiling {name} failed ({proc.stderr.strip()[:300]}); using CasADi's "
+                "virtual machine",
+                NoCompilerWarning,
+                stacklevel=2,
+            )
+            return None
+        os.replace(out, lib)  # atomic: concurrent compilers never see a partial file
+    return lib
+
+
+def compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function]:
+    """Compiled equivalents of ``functions`` (same names and signatures).
+
+    Falls back to the given functions themselves when no compiler is available.
+    """
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for fun in functions:
+        gen.add(fun)
+    lib = compile_source(gen.dump(), name)
+    if lib is None:
+        return list(functions)
+    return [ca.external(fun.name(), str(lib)) for fun in functions]

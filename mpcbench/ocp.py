@@ -1,0 +1,140 @@
+"""The optimal control problem IR: one continuous-time OCP, stated once.
+
+An :class:`OCP` is what a formulation hands to every backend: the controller's
+internal model (thesis (4.36)/(4.37)), its stage cost (4.35), terminal cost
+(zero in the thesis, (4.34)), box bounds on states and inputs and optional path
+inequalities, over a horizon ``T`` split into ``N`` intervals. Everything is CasADi
+SX so that the transcription can differentiate and generate code for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from mpcbench.errors import FormulationError
+
+
+@dataclass(frozen=True)
+class OCP:
+    """Continuous-time optimal control problem.
+
+    Parameters
+    ----------
+    x, u, p
+        SX column symbols of the state, input and parameters.
+    f
+        Dynamics right-hand side :math:`\\dot x = f(x, u, p)`, thesis (4.37).
+    l
+        Stage cost :math:`L(x, u, p)`, thesis (4.35).
+    l_terminal
+        Terminal cost :math:`\\phi(x, p)`, zero in the thesis (4.34).
+    x_lb, x_ub, u_lb, u_ub
+        Box bounds (``-inf``/``inf`` where unbounded).
+    horizon
+        Prediction horizon ``T`` in seconds; ``N`` intervals of ``T / N``.
+    g
+        Optional path inequalities :math:`g(x, u, p) \\le 0` (empty SX if none).
+    state_names, input_names
+        One name per state and input component (used in tables and plots).
+    state_groups, input_groups
+        Named index groups, e.g. ``{"robot_position": (0,), "level_mean": (1, ...)}``.
+    p_default
+        Parameter value used when a caller gives none.
+    cost_terms
+        Optional named parts of ``l`` (tracking, barrier, ...) for analysis.
+    """
+
+    x: ca.SX
+    u: ca.SX
+    p: ca.SX
+    f: ca.SX
+    l: ca.SX
+    l_terminal: ca.SX
+    x_lb: np.ndarray
+    x_ub: np.ndarray
+    u_lb: np.ndarray
+    u_ub: np.ndarray
+    horizon: float
+    N: int
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    state_groups: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
+    input_groups: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
+    g: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+    p_default: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cost_terms: Mapping[str, ca.SX] = field(default_factory=dict)
+    name: str = "ocp"
+
+    def __post_init__(self) -> None:
+        nx, nu = self.x.numel(), self.u.numel()
+        checks = {
+            "f": (self.f.numel(), nx),
+            "x_lb": (np.size(self.x_lb), nx),
+            "x_ub": (np.size(self.x_ub), nx),
+            "u_lb": (np.size(self.u_lb), nu),
+            "u_ub": (np.size(self.u_ub), nu),
+            "state_names": (len(self.state_names), nx),
+            "input_names": (len(self.input_names), nu),
+            "p_default": (np.size(self.p_default), self.p.numel()),
+        }
+        for what, (got, want) in checks.items():
+            if got != want:
+                raise FormulationError(f"OCP {self.name!r}: {what} has size {got}, expected {want}")
+        if self.l.numel() != 1 or self.l_terminal.numel() != 1:
+            raise FormulationError(f"OCP {self.name!r}: stage and terminal costs must be scalar")
+        if self.N < 1 or not self.horizon > 0:
+            raise FormulationError(
+                f"OCP {self.name!r}: need N >= 1 and horizon > 0, got N={self.N}, "
+                f"horizon={self.horizon}"
+            )
+        if np.any(np.asarray(self.x_lb) > np.asarray(self.x_ub)) or np.any(
+            np.asarray(self.u_lb) > np.asarray(self.u_ub)
+        ):
+            raise FormulationError(f"OCP {self.name!r}: a lower bound exceeds its upper bound")
+        object.__setattr__(self, "state_groups", MappingProxyType(dict(self.state_groups)))
+        object.__setattr__(self, "input_groups", MappingProxyType(dict(self.input_groups)))
+        object.__setattr__(self, "cost_terms", MappingProxyType(dict(self.cost_terms)))
+        for name in ("x_lb", "x_ub", "u_lb", "u_ub", "p_default"):
+            arr = np.array(getattr(self, name), dtype=float).reshape(-1)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def nx(self) -> int:
+        return int(self.x.numel())
+
+    @property
+    def nu(self) -> int:
+        return int(self.u.numel())
+
+    @property
+    def np_(self) -> int:
+        return int(self.p.numel())
+
+    @property
+    def ng(self) -> int:
+        return int(self.g.numel())
+
+    @property
+    def dt(self) -> float:
+        """Length of one shooting interval, ``T / N``."""
+        return self.horizon / self.N
+
+    def functions(self) -> dict[str, ca.Function]:
+        """The OCP's pieces as CasADi functions of ``(x, u, p)``."""
+        x, u, p = self.x, self.u, self.p
+        out = {
+            "f": ca.Function("ocp_f", [x, u, p], [self.f], ["x", "u", "p"], ["xdot"]),
+            "l": ca.Function("ocp_l", [x, u, p], [self.l], ["x", "u", "p"], ["l"]),
+            "l_terminal": ca.Function(
+                "ocp_lT", [x, p], [self.l_terminal], ["x", "p"], ["lT"]
+            ),
+        }
+        if self.ng:
+            out["g"] = ca.Function("ocp_g", [x, u, p], [self.g], ["x", "u", "p"], ["g"])
+        return out
