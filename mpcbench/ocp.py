@@ -9,9 +9,9 @@ SX so that the transcription can differentiate and generate code for it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 import casadi as ca
 import numpy as np

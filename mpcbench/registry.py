@@ -11,7 +11,7 @@ the others keep working.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -33,7 +33,7 @@ class PluginEntry:
         return self.error is None
 
 
-@lru_cache(maxsize=None)
+@cache
 def plugins(group: str) -> dict[str, PluginEntry]:
     """Every plugin of ``group``, loaded; a broken one carries its import error."""
     out: dict[str, PluginEntry] = {}
@@ -92,7 +92,8 @@ def solver_names() -> list[tuple[str, bool, str]]:
             continue
         cls = entry.obj
         variants = list(getattr(cls, "variants", ())) or [None]
-        available = set(getattr(cls, "available_variants", lambda: variants)())
+        probe = getattr(cls, "available_variants", None)
+        available = set(probe()) if probe is not None else set(variants)
         for v in variants:
             name = family if v is None else f"{family}:{v}"
             ok = v in available

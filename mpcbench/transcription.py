@@ -140,7 +140,7 @@ class Transcription:
         ``Function.map``, so generated code and its derivatives stay the size of one
         stage: compiling is quick and the compiled code loops over stages.
         """
-        ocp, N, nx, nu = self.ocp, self.N, self.nx, self.nu
+        ocp, N, nx = self.ocp, self.N, self.nx
         ns = self.stage_size
         w = ca.MX.sym("w", self.n_w)
         x0_hat = ca.MX.sym("x0_hat", nx)

@@ -91,6 +91,7 @@ def _plugin_options(plugin: str, user: dict[str, Any], nlp: Transcription) -> di
         if plugin in ("sqpmethod", "feasiblesqpmethod"):
             opts.setdefault("print_header", False)
             opts.setdefault("print_iteration", False)
+            opts.setdefault("print_status", False)
             opts.setdefault("qpsol", "qrqp")
             opts.setdefault("qpsol_options", {"print_iter": False, "print_header": False,
                                               "error_on_fail": False})

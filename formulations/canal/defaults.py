@@ -48,8 +48,8 @@ class CanalSettings:
     theta: float = 0.8  # joint satisfaction probability
     barrier_delta: float = 0.01  # relaxed-barrier threshold
     # --- measurement and actuation (3.3)-(3.6)
-    L: float = 1.0  # proximity length
-    T_obs: float = 2.0  # measurement time constant (3.4), s
+    L: float = 0.25  # proximity length: rho = 0.1 at 2.5 (a neighbour pool)
+    T_obs: float = 5.0  # measurement time constant (3.4), s
     # --- robots (4.21)
     robot_speed: float = 1.0  # |u_r| bound per axis, units/s
     # --- time

@@ -173,7 +173,8 @@ class CanalModel:
         x_names, u_names, x_groups, u_groups = self.names()
         return OCP(
             x=self.x, u=self.u, p=ca.SX(0, 1), f=self.f,
-            l=sum(self.cost_terms.values(), ca.SX(0)), l_terminal=ca.SX(0),  # (4.34): no terminal cost
+            l=sum(self.cost_terms.values(), ca.SX(0)),
+            l_terminal=ca.SX(0),  # (4.34): no terminal cost
             x_lb=x_lb, x_ub=x_ub,
             u_lb=np.concatenate([-speed, f_lo]), u_ub=np.concatenate([speed, f_hi]),
             horizon=s.N * s.dt, N=s.N,

@@ -145,6 +145,11 @@ class Network:
         """A preset by name, or a network file by path."""
         if str(name_or_path) in preset_names():
             return cls.preset(str(name_or_path))
+        if not Path(name_or_path).is_file():
+            raise ConfigError(
+                f"unknown network {str(name_or_path)!r}: neither a preset "
+                f"({', '.join(preset_names())}) nor an existing TOML file"
+            )
         return cls.from_file(name_or_path)
 
     def _validate(self, source: str) -> None:

@@ -66,7 +66,8 @@ class CanalPlant:
         n = self.model.n_r * self.model.d
         flows = self.applied_flows(u)
         noise = rng.standard_normal(self.levels.size)
-        self.levels = self.levels + dt * (self.B @ flows + self.mu) + np.sqrt(dt) * self.sigma * noise
+        drift = dt * (self.B @ flows + self.mu)
+        self.levels = self.levels + drift + np.sqrt(dt) * self.sigma * noise
         self.previous_robots = self.robots
         self.robots = np.clip(self.robots + dt * u[:n], self.robot_lo, self.robot_hi)
         self.last_flows = flows

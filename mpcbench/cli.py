@@ -1,0 +1,115 @@
+"""Command line: ``mpcbench run``, ``mpcbench list``, ``mpcbench report``.
+
+Any :class:`~mpcbench.errors.MpcbenchError` (bad study file, unknown solver, ...)
+is printed as one line ``mpcbench: error: ...`` with exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mpcbench import registry
+from mpcbench.errors import MpcbenchError
+from mpcbench.report import tables_markdown, write_report
+from mpcbench.results import ResultsStore
+from mpcbench.runner import execute
+from mpcbench.study import builtin_study, expand, load_study
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    study = load_study(args.study) if args.study else builtin_study("quick")
+    output = Path(args.output or study.output or f"results/{study.name}")
+    if args.seeds is not None:
+        study = study.model_copy(update={"seeds": args.seeds})
+    if args.duration is not None:
+        study = study.model_copy(update={"duration": args.duration})
+    runs = expand(study)
+    for run in runs:  # fail early, before any work, on unknown names
+        registry.solver(run.solver)
+    store = ResultsStore(output)
+    executor = args.executor or study.executor
+    print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
+    execute(runs, store, executor=executor, workers=args.workers or study.workers,
+            show_progress=not args.quiet)
+    report = write_report(output, figures=not args.no_figures)
+    print(tables_markdown(store))
+    del report
+    print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    print("Formulations:")
+    for name, entry in sorted(registry.plugins(registry.FORMULATIONS).items()):
+        if not entry.ok:
+            print(f"  {name:12s} BROKEN: {entry.error}")
+            continue
+        cls = entry.obj
+        print(f"  {name:12s} {getattr(cls, 'description', '')}")
+        if hasattr(cls, "networks"):
+            print(f"    networks : {', '.join(cls.networks())} (or a network TOML file)")
+        if hasattr(cls, "scenarios"):
+            for scen, desc in cls.scenarios().items():
+                print(f"    scenario {scen:6s} {desc}")
+    print("Solvers:")
+    for name, ok, note in registry.solver_names():
+        print(f"  {name:22s} {'available' if ok else 'unavailable':12s} {note}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    root = Path(args.results)
+    if not (root / "runs").is_dir():
+        raise MpcbenchError(f"{root} is not a results folder (no runs/ inside)")
+    text = write_report(root, figures=not args.no_figures)
+    print(text)
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be a positive integer")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mpcbench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a study (default: the built-in quick study)")
+    run.add_argument("study", nargs="?", help="study TOML file")
+    run.add_argument("--output", "-o", help="results folder (default: the study's)")
+    run.add_argument("--executor", choices=["serial", "process"], help="override the study's")
+    run.add_argument("--workers", type=int, help="process-pool size (default: one per core)")
+    run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
+    run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")
+    run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
+    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
+    lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine")
+    lst.set_defaults(func=_cmd_list)
+    rep = sub.add_parser("report", help="write report.md and figures for a results folder")
+    rep.add_argument("results", help="results folder")
+    rep.add_argument("--no-figures", action="store_true")
+    rep.set_defaults(func=_cmd_report)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except MpcbenchError as exc:
+        print(f"mpcbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mpcbench: interrupted; finished runs are saved, re-run to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Reports from a results folder: Markdown tables shaped like Tables 5.1/5.2, figures.
+
+``write_report(results_dir)`` writes ``report.md`` and ``figures/*.png`` into the
+results folder and returns the Markdown text.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mpcbench.results import ResultsStore
+from mpcbench.thesis import PUBLISHED
+
+
+def _fmt(v: float) -> str:
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    if not np.isfinite(v):
+        return "–"
+    if v == 0:
+        return "0"
+    if abs(v) < 1e-3 or abs(v) >= 1e4:
+        return f"{v:.1e}"
+    return f"{v:.3f}"
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for _, row in df.iterrows():
+        lines.append("| " + " | ".join(v if isinstance(v, str) else _fmt(v) for v in row) + " |")
+    return "\n".join(lines)
+
+
+def _network_of(row: pd.Series) -> str:
+    try:
+        return json.loads(row["formulation_options"]).get("network", "1d")
+    except (TypeError, ValueError, KeyError):
+        return "?"
+
+
+def _scenario_order(block: pd.DataFrame) -> list[str]:
+    """Scenarios in the formulation's own order (the thesis' row order), then the rest."""
+    present = list(dict.fromkeys(block["scenario"]))
+    try:
+        from mpcbench import registry
+
+        cls = registry.plugins(registry.FORMULATIONS)[block["formulation"].iloc[0]].obj
+        canonical = list(cls.scenarios())
+    except (KeyError, AttributeError, TypeError):
+        canonical = []
+    return [s for s in canonical if s in present] + [s for s in present if s not in canonical]
+
+
+def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
+               order: list[str] | None = None) -> pd.DataFrame:
+    """Mean over seeds of ``metric`` per output; one row per (solver, scenario)."""
+    cols = [f"{metric}_{o}" for o in outputs]
+    g = summary.groupby(["solver_label", "scenario"], sort=False)[cols].mean().reset_index()
+    if order:
+        g["_o"] = g["scenario"].map({s: i for i, s in enumerate(order)})
+        g = g.sort_values(["solver_label", "_o"]).drop(columns="_o")
+    seeds = summary.groupby(["solver_label", "scenario"], sort=False)["seed"].nunique()
+    g.insert(2, "runs", [int(seeds[(a, b)]) for a, b in zip(g["solver_label"], g["scenario"],
+                                                           strict=True)])
+    g.columns = ["solver", "scenario", "runs"] + [str(i + 1) for i in range(len(outputs))]
+    return g
+
+
+def thesis_table(network: str, metric: str, scenarios: list[str]) -> pd.DataFrame | None:
+    if network not in PUBLISHED:
+        return None
+    _, table = PUBLISHED[network]
+    rows = [[s] + list(table[metric][s]) for s in scenarios if s in table[metric]]
+    if not rows:
+        return None
+    n = len(rows[0]) - 1
+    return pd.DataFrame(rows, columns=["scenario"] + [str(i + 1) for i in range(n)])
+
+
+def solver_table(summary: pd.DataFrame) -> pd.DataFrame:
+    agg = summary.groupby(["solver_label", "scenario"], sort=False).agg(
+        runs=("seed", "nunique"),
+        success_rate=("success_rate", "mean"),
+        failures=("failures", "sum"),
+        solve_ms_p50=("solve_time_p50", lambda s: 1e3 * s.median()),
+        solve_ms_p95=("solve_time_p95", lambda s: 1e3 * s.median()),
+        solve_ms_max=("solve_time_max", lambda s: 1e3 * s.max()),
+        iterations_p50=("iterations_p50", "median"),
+        robot_travel=("robot_travel", "mean"),
+        closed_loop_cost=("closed_loop_cost", "mean"),
+    ).reset_index()
+    return agg.rename(columns={"solver_label": "solver"})
+
+
+def tables_markdown(store: ResultsStore) -> str:
+    summary = store.summary()
+    if summary.empty:
+        return "No finished runs.\n"
+    first = store.meta(summary["run_id"].iloc[0])
+    outputs = first["output_names"]
+    parts = []
+    for network, block in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
+        order = _scenario_order(block)
+        label = PUBLISHED.get(network, ("", None))[0]
+        span = block["duration"].iloc[0]
+        parts.append(f"## Network `{network}` ({span:g} s runs)\n")
+        for metric, title in (("violation_pct", "Mean constraint violations [%]"),
+                              ("mae", "Mean MAE")):
+            parts.append(f"### {title} per pool\n")
+            parts.append(_markdown(pool_table(block, metric, outputs, order)) + "\n")
+            pub = thesis_table(network, metric, order)
+            if pub is not None:
+                parts.append(f"Thesis {label} (C/GMRES, 50 runs):\n")
+                parts.append(_markdown(pub) + "\n")
+        parts.append("### Solvers\n")
+        parts.append(_markdown(solver_table(block)) + "\n")
+    return "\n".join(parts)
+
+
+def write_report(results_dir: str | Path, figures: bool = True) -> str:
+    store = ResultsStore(results_dir)
+    store.write_summary()
+    text = "# mpcbench report\n\n" + tables_markdown(store)
+    if figures and store.run_ids():
+        from mpcbench.figures import single_run_figure
+
+        fig_dir = Path(results_dir) / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        summary = store.summary()
+        lines = ["## Figures\n"]
+        for (_, scenario, solver), grp in summary.groupby(
+                [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
+            rid = grp.sort_values("seed")["run_id"].iloc[0]
+            path = single_run_figure(store, rid, fig_dir)
+            lines.append(f"![{scenario} {solver}](figures/{path.name})\n")
+        text += "\n" + "\n".join(lines)
+    prov = None
+    if store.run_ids():
+        prov = store.meta(store.run_ids()[0]).get("provenance")
+    if prov:
+        text += "\n## Machine and versions\n\n```\n" + json.dumps(prov, indent=1) + "\n```\n"
+    (Path(results_dir) / "report.md").write_text(text)
+    return text

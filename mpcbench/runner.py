@@ -1,0 +1,138 @@
+"""Execute a study's runs, serially or on a local process pool, into a results store.
+
+Each worker builds the problem and solver of a run itself (CasADi objects do not
+cross processes; compiled code comes from the on-disk cache) and keeps them for
+the next run of the same scenario and solver. Finished runs are skipped, so an
+interrupted study resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import platform
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+from tqdm import tqdm
+
+from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.metrics import run_metrics
+from mpcbench.results import ResultsStore
+from mpcbench.study import RunSpec
+from mpcbench.transcription import Transcription
+
+_WORKER_CACHE: dict[tuple[str, str], tuple[Any, Any, Transcription]] = {}
+
+
+def provenance() -> dict[str, Any]:
+    """Machine and package versions stored with every run."""
+    pkgs = {}
+    for name in ("mpcbench", "casadi", "numpy", "scipy", "osqp", "clarabel", "qpsolvers",
+                 "cvxpy"):
+        with contextlib.suppress(PackageNotFoundError):
+            pkgs[name] = version(name)
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "processor": platform.processor(), "cpus": os.cpu_count(),
+            "system": platform.platform(), "packages": pkgs}
+
+
+def _prepared(run: RunSpec):
+    key = run.group_key
+    if key not in _WORKER_CACHE:
+        problem = registry.formulation(run.formulation, **run.formulation_options).build(
+            run.scenario)
+        t0 = time.perf_counter()
+        transcription = Transcription(problem.ocp)
+        solver = registry.solver(run.solver)
+        solver.setup(transcription, dict(run.solver_options))
+        problem.info["setup_time"] = time.perf_counter() - t0
+        _WORKER_CACHE.clear()  # keep one prepared problem per worker
+        _WORKER_CACHE[key] = (problem, solver, transcription)
+    return _WORKER_CACHE[key]
+
+
+def execute_run(run: RunSpec, store_root: str,
+                progress: Callable[[int], None] | None = None) -> tuple[str, int]:
+    """Run one closed loop and write its trace; returns ``(run_id, steps)``."""
+    problem, solver, transcription = _prepared(run)
+    steps = problem.steps if run.duration is None else int(round(run.duration /
+                                                                 problem.sampling_time))
+    t0 = time.perf_counter()
+    dt = problem.sampling_time
+    trace = run_closed_loop(problem, solver, transcription, seed=run.seed, steps=steps,
+                            progress=None if progress is None else (lambda k: progress(dt)))
+    wall = time.perf_counter() - t0
+    metrics = run_metrics(problem.metrics, trace, problem.ocp.state_names,
+                          problem.sampling_time)
+    metrics["wall_time"] = wall
+    meta = {"config": run.config, "metrics": metrics, "provenance": provenance(),
+            "problem": {k: v for k, v in problem.info.items()},
+            "state_names": list(problem.ocp.state_names),
+            "input_names": list(problem.ocp.input_names),
+            "state_groups": {k: list(v) for k, v in problem.ocp.state_groups.items()},
+            "output_names": list(problem.metrics.names),
+            "reference": problem.metrics.reference.tolist(),
+            "upper": problem.metrics.upper.tolist(),
+            "sampling_time": problem.sampling_time}
+    ResultsStore(store_root).write(run.run_id, trace, meta)
+    return run.run_id, len(trace)
+
+
+def resolve_durations(runs: list[RunSpec]) -> list[RunSpec]:
+    """Runs with the formulation's default duration filled in where the study gave none."""
+    from dataclasses import replace
+
+    known: dict[str, float] = {}
+    out = []
+    for run in runs:
+        if run.duration is None:
+            key = run.group_key[0]
+            if key not in known:
+                known[key] = registry.formulation(
+                    run.formulation, **run.formulation_options).build(run.scenario).duration
+            run = replace(run, duration=known[key])
+        out.append(run)
+    return out
+
+
+def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
+            workers: int | None = None, show_progress: bool = True) -> list[str]:
+    """Run every unfinished run of ``runs``; returns the ids of runs done now."""
+    runs = resolve_durations(runs)
+    todo = [r for r in runs if not store.has(r.run_id)]
+    skipped = len(runs) - len(todo)
+    done: list[str] = []
+    if not todo:
+        return done
+    total = sum(r.duration for r in todo)  # progress unit: simulated seconds
+    desc = f"{len(todo)} run(s)" + (f", {skipped} already done" if skipped else "")
+    bar = tqdm(total=total, desc=desc, unit="s", disable=not show_progress,
+               dynamic_ncols=True)
+    try:
+        if executor == "serial" or (workers or 2) == 1 or len(todo) == 1:
+            for run in todo:
+                rid, _ = execute_run(run, str(store.root), progress=bar.update)
+                done.append(rid)
+        else:
+            workers = workers or os.cpu_count() or 1
+            # runs of one group go to the same worker when possible: order by group
+            todo.sort(key=lambda r: r.group_key)
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                pending = {pool.submit(execute_run, r, str(store.root)): r for r in todo}
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        run = pending.pop(fut)
+                        rid, _ = fut.result()
+                        done.append(rid)
+                        bar.update(run.duration)
+    finally:
+        bar.close()
+    return done

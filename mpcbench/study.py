@@ -1,0 +1,182 @@
+"""Study files: what to run, validated, and expanded into independent runs.
+
+A study (TOML) names a formulation with its options, scenarios, solvers with
+options, seeds, duration and where results go::
+
+    name = "quick"
+    formulation = "canal"
+    scenarios = ["none", "1S"]
+    seeds = 3                       # a count (0, 1, 2) or an explicit list [4, 7]
+    duration = 300.0                # s; default: the formulation's
+    output = "results/quick"        # relative to the current directory
+    executor = "process"            # "serial" or "process" (one worker per core)
+
+    [formulation_options]
+    network = "1d"
+    settings = { N = 30 }
+
+    [[solvers]]
+    name = "casadi:ipopt"
+    options = { tol = 1e-6 }
+
+Every field is checked; a bad one is reported with its name and what is allowed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import sys
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from mpcbench.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class SolverSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1)
+    label: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def display(self) -> str:
+        return self.label or self.name
+
+
+class StudySpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1)
+    description: str = ""
+    formulation: str = "canal"
+    formulation_options: dict[str, Any] = Field(default_factory=dict)
+    scenarios: list[str] = Field(min_length=1)
+    solvers: list[SolverSpec] = Field(default_factory=lambda: [SolverSpec(name="casadi:ipopt")],
+                                      min_length=1)
+    seeds: int | list[int] = 3
+    duration: float | None = Field(None, gt=0)
+    output: str | None = None
+    executor: Literal["serial", "process"] = "process"
+    workers: int | None = Field(None, ge=1)
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, v: int | list[int]) -> int | list[int]:
+        if isinstance(v, int) and v < 1:
+            raise ValueError("must be a positive count or a list of integers")
+        if isinstance(v, list) and (not v or len(set(v)) != len(v) or min(v) < 0):
+            raise ValueError("must list distinct non-negative integers")
+        return v
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run: everything a worker needs, picklable."""
+
+    formulation: str
+    formulation_options: dict[str, Any]
+    scenario: str
+    solver: str
+    solver_label: str
+    solver_options: dict[str, Any]
+    seed: int
+    duration: float | None
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return {
+            "formulation": self.formulation,
+            "formulation_options": self.formulation_options,
+            "scenario": self.scenario,
+            "solver": self.solver,
+            "solver_label": self.solver_label,
+            "solver_options": self.solver_options,
+            "seed": self.seed,
+            "duration": self.duration,
+        }
+
+    @property
+    def run_id(self) -> str:
+        """File-safe id; the hash makes runs of different configurations distinct."""
+        digest = hashlib.sha256(json.dumps(self.config, sort_keys=True, default=str).encode())
+        base = f"{self.scenario}__{self.solver_label}__seed{self.seed}"
+        return re.sub(r"[^A-Za-z0-9_.=-]+", "-", base) + "__" + digest.hexdigest()[:10]
+
+    @property
+    def group_key(self) -> tuple[str, str]:
+        """Runs sharing a (scenario, solver) reuse one built problem and solver."""
+        return (json.dumps([self.formulation, self.formulation_options, self.scenario],
+                           sort_keys=True, default=str),
+                json.dumps([self.solver, self.solver_options], sort_keys=True, default=str))
+
+
+def _first_error(exc: ValidationError, source: str) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        allowed = ", ".join(StudySpec.model_fields)
+        msg = f"unknown field; allowed fields: {allowed}"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{source}: field '{loc}': {msg}{more}"
+
+
+def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
+    """Validate a study given as a dict; raises :class:`ConfigError` naming the field."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a study must be a TOML table")
+    try:
+        return StudySpec.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_first_error(exc, source)) from None
+
+
+def load_study(path: str | Path) -> StudySpec:
+    """Read and validate a study file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"study file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return parse_study(data, source=str(path))
+
+
+def builtin_study(name: str = "quick") -> StudySpec:
+    """A study shipped inside the package (the default of ``mpcbench run``)."""
+    text = resources.files("mpcbench").joinpath("data", f"{name}.toml").read_text()
+    return parse_study(tomllib.loads(text), source=f"built-in study {name!r}")
+
+
+def expand(study: StudySpec) -> list[RunSpec]:
+    """All runs of a study: scenarios × solvers × seeds."""
+    runs = []
+    for scenario in study.scenarios:
+        for solver in study.solvers:
+            for seed in study.seed_list:
+                runs.append(RunSpec(
+                    formulation=study.formulation,
+                    formulation_options=dict(study.formulation_options),
+                    scenario=scenario,
+                    solver=solver.name,
+                    solver_label=solver.display,
+                    solver_options=dict(solver.options),
+                    seed=seed,
+                    duration=study.duration,
+                ))
+    return runs

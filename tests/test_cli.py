@@ -1,0 +1,98 @@
+"""The CLI end to end on a tiny study, and malformed study files."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from mpcbench.cli import main
+from mpcbench.results import ResultsStore
+
+TINY = """
+name = "tiny"
+formulation = "canal"
+scenarios = ["1S", "none"]
+seeds = 2
+duration = 4.0
+executor = "serial"
+[formulation_options]
+network = "1d"
+settings = { N = 8 }
+[[solvers]]
+name = "casadi:ipopt"
+"""
+
+
+def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY)
+    out = tmp_path / "res"
+    assert main(["run", str(study), "-o", str(out), "-q"]) == 0
+    printed = capsys.readouterr().out
+    assert "Mean constraint violations [%] per pool" in printed
+    assert "| casadi:ipopt | none | 2 |" in printed
+    store = ResultsStore(out)
+    assert len(store.run_ids()) == 4
+    trace = store.trace(store.run_ids()[0])
+    assert len(trace) == 4 and "solve_time" in trace
+    assert (out / "report.md").read_text().startswith("# mpcbench report")
+    assert list((out / "figures").glob("*.png"))
+    # re-running skips the finished runs: files are untouched
+    mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == mtimes
+
+
+def test_report_command(tmp_path, capsys):
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY.replace('["1S", "none"]', '["none"]').replace("seeds = 2",
+                                                                         "seeds = 1"))
+    out = tmp_path / "res"
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
+    capsys.readouterr()
+    assert main(["report", str(out), "--no-figures"]) == 0
+    assert "Thesis Table 5.1" in capsys.readouterr().out
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("name = 'x'\nscenarios = []", "scenarios"),
+        ("name = 'x'\nscenarios = ['1S']\nseeds = 0", "seeds"),
+        ("name = 'x'\nscenarios = ['1S']\nexecutor = 'gpu'", "executor"),
+        ("name = 'x'\nscenarios = ['1S']\nduration = -5", "duration"),
+        ("name = 'x'\nscenarios = ['1S']\nsolverz = []", "solverz"),
+        ("name = 'x'\nscenarios = ['1S']\n[[solvers]]\noptions = {}", "solvers.0.name"),
+        ("scenarios = ['1S']", "name"),
+        ("name = 'x\n", "not valid TOML"),
+        ("name = 'x'\nscenarios = ['1S']\n[[solvers]]\nname = 'warp:drive'", "warp"),
+        ("name = 'x'\nscenarios = ['9Z']\nduration = 2.0", "9Z"),
+        ("name = 'x'\nscenarios = ['1S']\n[formulation_options]\nnetwork = 'mars'", "mars"),
+    ],
+)
+def test_malformed_study_files_give_one_line_and_exit_2(tmp_path, capsys, text, field):
+    study = tmp_path / "bad.toml"
+    study.write_text(text)
+    code = main(["run", str(study), "-o", str(tmp_path / "o"), "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err[-1].startswith("mpcbench: error:") and field in err[-1]
+    assert not any("Traceback" in line for line in err)
+
+
+def test_missing_study_file_and_no_traceback_from_the_console_script(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mpcbench.cli", "run",
+                           str(tmp_path / "nope.toml")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_list_shows_scenarios_and_solvers(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "scenario 1SA" in out and "casadi:ipopt" in out and "available" in out
+    assert textwrap.dedent(out).count("networks") >= 1

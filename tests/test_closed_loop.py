@@ -1,0 +1,79 @@
+"""The closed loop: reproducible traces, and the fallback when a solve fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.metrics import pools_visited, run_metrics
+from mpcbench.solution import Solution, Status
+from solvers.casadi_nlp import CasadiNlpSolver
+
+
+@pytest.fixture(scope="module")
+def ipopt(small_1s):
+    _, tr = small_1s
+    solver = CasadiNlpSolver("ipopt")
+    solver.setup(tr, {})
+    return solver
+
+
+def test_same_seed_gives_an_identical_trace(small_1s, ipopt):
+    problem, tr = small_1s
+    a = run_closed_loop(problem, ipopt, tr, seed=7, steps=15)
+    b = run_closed_loop(problem, ipopt, tr, seed=7, steps=15)
+    c = run_closed_loop(problem, ipopt, tr, seed=8, steps=15)
+    cols = [col for col in a.columns if col.startswith(("true_", "state_", "input_"))]
+    pd.testing.assert_frame_equal(a[cols], b[cols])
+    assert not np.allclose(a["true_level_P1"], c["true_level_P1"])
+
+
+class FailEveryOther:
+    """Wraps a solver; every second solve reports a failure with a garbage plan."""
+
+    name = "flaky"
+
+    def __init__(self, inner):
+        self.inner, self.calls = inner, 0
+
+    def setup(self, tr, options):
+        pass
+
+    def reset(self):
+        self.calls = 0
+        self.inner.reset()
+
+    def solve(self, x0, p, guess):
+        self.calls += 1
+        sol = self.inner.solve(x0, p, guess)
+        if self.calls % 2 == 0:
+            return Solution(X=sol.X, U=np.full_like(sol.U, 1e9), status=Status.NUMERICAL_ERROR)
+        return sol
+
+
+def test_failed_solves_apply_the_shifted_previous_plan(small_1s, ipopt):
+    problem, tr = small_1s
+    trace = run_closed_loop(problem, FailEveryOther(ipopt), tr, seed=1, steps=10)
+    assert trace["fallback"].tolist() == [False, True] * 5
+    u_cols = [c for c in trace.columns if c.startswith("input_")]
+    applied = trace[u_cols].to_numpy()
+    ocp = problem.ocp
+    assert np.all(applied <= ocp.u_ub + 1e-12) and np.all(applied >= ocp.u_lb - 1e-12)
+    assert trace.loc[1, "status"] == "numerical_error"
+
+
+def test_metrics_of_a_trace(small_1s, ipopt):
+    problem, tr = small_1s
+    trace = run_closed_loop(problem, ipopt, tr, seed=3, steps=12)
+    m = run_metrics(problem.metrics, trace, problem.ocp.state_names, problem.sampling_time)
+    levels = trace[[f"true_level_P{i}" for i in range(1, 8)]].to_numpy()
+    assert m["mae_P3"] == pytest.approx(np.mean(np.abs(levels[:, 2] - 10.0)))
+    assert m["violation_pct_P3"] == pytest.approx(100 * np.mean(levels[:, 2] > 11.0))
+    x = trace["state_robot1_x"].to_numpy()
+    assert m["robot_travel"] == pytest.approx(np.abs(np.diff(x)).sum())
+    assert m["success_rate"] == 1.0 and m["steps"] == 12
+    seen = pools_visited(problem.metrics, trace, problem.ocp.state_names,
+                         np.array([[1.25], [-10.0]]), radius=0.5)
+    assert seen == [True, False]
