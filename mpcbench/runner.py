@@ -57,9 +57,38 @@ def _prepared(run: RunSpec):
     return _WORKER_CACHE[key]
 
 
+class _QueueProgress:
+    """Progress reporting from a worker process: simulated seconds, sent in batches."""
+
+    def __init__(self, queue: Any, every: int = 25):
+        self.queue, self.every, self.pending, self.count = queue, every, 0.0, 0
+
+    def __call__(self, seconds: float) -> None:
+        self.pending += seconds
+        self.count += 1
+        if self.count % self.every == 0:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            self.queue.put(self.pending)
+            self.pending = 0.0
+
+
+def _execute_in_worker(run: RunSpec, store_root: str, queue: Any) -> tuple[str, int]:
+    progress = _QueueProgress(queue)
+    try:
+        return execute_run(run, store_root, progress=progress)
+    finally:
+        progress.flush()
+
+
 def execute_run(run: RunSpec, store_root: str,
-                progress: Callable[[int], None] | None = None) -> tuple[str, int]:
-    """Run one closed loop and write its trace; returns ``(run_id, steps)``."""
+                progress: Callable[[float], None] | None = None) -> tuple[str, int]:
+    """Run one closed loop and write its trace; returns ``(run_id, steps)``.
+
+    ``progress`` is called with the simulated seconds of every finished step.
+    """
     problem, solver, transcription = _prepared(run)
     steps = problem.steps if run.duration is None else int(round(run.duration /
                                                                  problem.sampling_time))
@@ -112,8 +141,9 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
         return done
     total = sum(r.duration for r in todo)  # progress unit: simulated seconds
     desc = f"{len(todo)} run(s)" + (f", {skipped} already done" if skipped else "")
-    bar = tqdm(total=total, desc=desc, unit="s", disable=not show_progress,
-               dynamic_ncols=True)
+    bar = tqdm(total=total, desc=desc, unit=" sim-s", disable=not show_progress,
+               dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s "
+               "[{elapsed}<{remaining}]")
     try:
         if executor == "serial" or (workers or 2) == 1 or len(todo) == 1:
             for run in todo:
@@ -124,15 +154,19 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
             # runs of one group go to the same worker when possible: order by group
             todo.sort(key=lambda r: r.group_key)
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                pending = {pool.submit(execute_run, r, str(store.root)): r for r in todo}
+            with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers,
+                                                               mp_context=ctx) as pool:
+                queue = manager.Queue()
+                pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
+                           for r in todo}
                 while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    finished, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    while not queue.empty():
+                        bar.update(queue.get())
                     for fut in finished:
-                        run = pending.pop(fut)
+                        pending.pop(fut)
                         rid, _ = fut.result()
                         done.append(rid)
-                        bar.update(run.duration)
     finally:
         bar.close()
     return done

@@ -1,0 +1,47 @@
+"""Compiled functions: cached by content hash, equal to CasADi's, VM fallback warns once."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpcbench import codegen
+
+
+def _fun(scale: float) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("toy", [x], [scale * ca.sum1(ca.erf(x)) * ca.sumsqr(x)])
+
+
+def test_compiled_function_is_cached_and_exact(tmp_path, monkeypatch):
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path))
+    monkeypatch.delenv("MPCBENCH_CC", raising=False)
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    (compiled,) = codegen.compile_functions([_fun(2.0)], "toy")
+    libs = list(tmp_path.glob("toy_*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    (again,) = codegen.compile_functions([_fun(2.0)], "toy")
+    assert [p.stat().st_mtime_ns for p in tmp_path.glob("toy_*.so")] == [stamp]
+    codegen.compile_functions([_fun(3.0)], "toy")  # other content, other library
+    assert len(list(tmp_path.glob("toy_*.so"))) == 2
+    x = np.array([0.3, -1.2, 2.0])
+    assert float(compiled(x)) == pytest.approx(float(_fun(2.0)(x)), rel=1e-14)
+    assert float(again(x)) == float(compiled(x))
+
+
+def test_without_a_compiler_the_vm_is_used_with_one_warning(tmp_path, monkeypatch):
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path))
+    monkeypatch.setenv("MPCBENCH_CC", "none")
+    monkeypatch.setattr(codegen, "_warned_no_compiler", False)
+    f = _fun(2.0)
+    with pytest.warns(codegen.NoCompilerWarning, match="no C compiler"):
+        (out,) = codegen.compile_functions([f], "toy")
+    assert out is f and not list(tmp_path.glob("*.so"))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        codegen.compile_functions([f], "toy")  # no second warning
