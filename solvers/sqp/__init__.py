@@ -1,0 +1,11 @@
+"""SQP backends: full SQP (``sqp:<qp>``) and SQP real-time iteration (``sqp-rti:<qp>``).
+
+QP subproblems go to ``osqp``, ``clarabel``, ``piqp``, ``proxqp``, ``daqp`` or
+``highs`` through ``qpsolvers`` (OSQP and Clarabel also through a fixed-pattern
+fast path). See :mod:`solvers.sqp.solver` for the algorithm.
+"""
+
+from solvers.sqp.options import SqpOptions
+from solvers.sqp.solver import SqpRtiSolver, SqpSolver
+
+__all__ = ["SqpOptions", "SqpRtiSolver", "SqpSolver"]

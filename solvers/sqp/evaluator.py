@@ -1,0 +1,108 @@
+"""Fast evaluation of the common NLP's compiled functions at one primal-dual point.
+
+CasADi's ordinary call converts every argument and result to ``DM``; for the
+small, frequent calls of an SQP step that conversion costs several times the
+evaluation itself. :class:`FastCall` binds NumPy buffers once through
+``Function.buffer()`` (zero-copy); results are the *nonzeros* of each output in
+CasADi's compressed-column order, which is SciPy's CSC order, so sparse matrices
+are rebuilt on fixed patterns without any index work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from mpcbench.transcription import Transcription
+
+
+class FastCall:
+    """A CasADi function bound to fixed NumPy input and output buffers.
+
+    Parameters
+    ----------
+    fn
+        The function; inputs are dense vectors, outputs any sparsity.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        try:
+            self._buf, self._trigger = fn.buffer()
+            for i, a in enumerate(self.args):
+                self._buf.set_arg(i, memoryview(a))
+            for i, o in enumerate(self.out):
+                self._buf.set_res(i, memoryview(o))
+        except (AttributeError, RuntimeError):  # older CasADi: plain calls
+            self._buf = None
+
+    def __call__(self, *inputs: np.ndarray | float) -> list[np.ndarray]:
+        """Evaluate; returns the (reused) output buffers — copy what you keep."""
+        for buf, val in zip(self.args, inputs, strict=True):
+            buf[:] = val
+        if self._buf is not None:
+            self._trigger()
+        else:
+            res = self.fn(*self.args)
+            res = res if isinstance(res, (list, tuple)) else [res]
+            for o, r in zip(self.out, res, strict=True):
+                o[:] = np.asarray(r.nonzeros() if hasattr(r, "nonzeros") else r).reshape(-1)
+        return self.out
+
+
+def csc_pattern(sps: ca.Sparsity) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """``(indices, indptr, shape)`` of a CasADi sparsity in SciPy CSC form."""
+    return (np.asarray(sps.row(), dtype=np.int64), np.asarray(sps.colind(), dtype=np.int64),
+            (sps.size1(), sps.size2()))
+
+
+@dataclass
+class Linearization:
+    """The NLP at one point: values, gradient and Jacobian (nonzeros, fixed pattern)."""
+
+    f: float
+    g: np.ndarray
+    grad_f: np.ndarray
+    jac_nz: np.ndarray
+
+
+class NlpEvaluator:
+    """Evaluates ``f, g, ∇f, J_g, ∇²L`` of a :class:`Transcription` on fixed patterns."""
+
+    def __init__(self, nlp: Transcription):
+        fns = nlp.functions
+        self.nlp = nlp
+        self._f = FastCall(fns["f"])
+        self._g = FastCall(fns["g"])
+        self._grad = FastCall(fns["grad_f"])
+        self._jac = FastCall(fns["jac_g"])
+        self._hess = FastCall(fns["hess_lag"])
+        self.jac_pattern = csc_pattern(fns["jac_g"].sparsity_out(0))
+        self.hess_sparsity = fns["hess_lag"].sparsity_out(0)
+
+    def jac_matrix(self, nz: np.ndarray) -> sp.csc_matrix:
+        idx, ptr, shape = self.jac_pattern
+        return sp.csc_matrix((nz, idx, ptr), shape=shape)
+
+    def objective(self, w: np.ndarray, par: np.ndarray) -> float:
+        return float(self._f(w, par)[0][0])
+
+    def constraints(self, w: np.ndarray, par: np.ndarray) -> np.ndarray:
+        return self._g(w, par)[0].copy()
+
+    def linearize(self, w: np.ndarray, par: np.ndarray) -> Linearization:
+        f = self.objective(w, par)
+        g = self.constraints(w, par)
+        grad = self._grad(w, par)[0].copy()
+        jac = self._jac(w, par)[0].copy()
+        return Linearization(f=f, g=g, grad_f=grad, jac_nz=jac)
+
+    def hessian_nz(self, w: np.ndarray, par: np.ndarray, sigma: float,
+                   lam_g: np.ndarray) -> np.ndarray:
+        """Nonzeros of the lower triangle of ``∇²_ww (σ f + λ_gᵀ g)``."""
+        return self._hess(w, par, sigma, lam_g)[0].copy()

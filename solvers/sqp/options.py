@@ -1,0 +1,139 @@
+"""Options of the SQP backends, validated at the boundary (:class:`ConfigError`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from mpcbench.errors import ConfigError
+
+_CHOICES = {
+    "hessian": ("exact", "gauss-newton"),
+    "convexify": ("clip", "mirror"),
+    "globalization": ("merit", "none"),
+}
+
+
+@dataclass(frozen=True)
+class SqpOptions:
+    """SQP settings (all optional when passed as a dict to ``setup``).
+
+    Attributes
+    ----------
+    tol
+        KKT tolerance: stop when stationarity, primal feasibility and
+        complementarity (:mod:`mpcbench.kkt`, absolute ∞-norms) are all ``<= tol``.
+    acceptable_tol
+        At the iteration limit (or when a QP or the line search fails), a point
+        with KKT residual ``<= acceptable_tol`` is returned as ``ACCEPTABLE``.
+    max_iter
+        SQP iterations (QPs) per solve.
+    hessian
+        ``"exact"``: the exact Lagrangian Hessian, convexified block by block;
+        ``"gauss-newton"``: the Hessian of the objective alone (constraint
+        curvature dropped — for the least-squares terms of (4.35) this is the
+        Gauss–Newton matrix), convexified the same way.
+    convexify, regularization
+        Block eigenvalue modification and its floor ``δ`` (see
+        :mod:`solvers.sqp.hessian`).
+    globalization
+        ``"merit"``: backtracking (Armijo) line search on the ℓ1 merit function
+        ``φ(w) = f(w) + ν ‖c(w)‖₁``; ``"none"``: full steps.
+    armijo, backtrack, min_step
+        Sufficient-decrease constant ``η`` in ``φ(w+αd) <= φ(w) + η α Dφ(w; d)``,
+        step reduction factor and the smallest step before the search fails.
+    penalty_margin
+        The penalty is kept at ``ν >= (1 + margin) ‖λ_QP‖_∞`` (never decreased within
+        one solve), which makes the SQP step a descent direction of ``φ``.
+    fast_path
+        For ``osqp`` and ``clarabel``: set the QP solver up once on the fixed
+        sparsity pattern and update its data in place; ``False`` goes through
+        ``qpsolvers.solve_problem`` on every QP.
+    warm_start
+        Start from the shifted guess's primal point and from the shifted previous
+        multipliers; the QP solver is warm-started with them where it accepts it.
+    time_limit
+        Seconds per solve (checked between iterations), ``None`` for none.
+    qp
+        Settings passed to the QP solver (names of that solver).
+    rti_initial_sqp
+        SQP-RTI only: on a cold start (no guess or no previous multipliers) run the
+        full SQP first, so the real-time iterations start from a converged plan.
+    report_kkt
+        SQP-RTI only: also compute the KKT residual of the returned iterate
+        (outside ``t_total``).
+    """
+
+    tol: float = 1e-6
+    acceptable_tol: float = 1e-4
+    max_iter: int = 50
+    hessian: str = "exact"
+    convexify: str = "clip"
+    regularization: float = 1e-8
+    globalization: str = "merit"
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    min_step: float = 1e-8
+    penalty_margin: float = 0.1
+    fast_path: bool = True
+    warm_start: bool = True
+    time_limit: float | None = None
+    qp: dict[str, Any] = field(default_factory=dict)
+    rti_initial_sqp: bool = True
+    report_kkt: bool = False
+
+    @classmethod
+    def from_dict(cls, options: dict[str, Any] | None, solver: str) -> SqpOptions:
+        """Validated options; unknown names or bad values raise :class:`ConfigError`."""
+        options = dict(options or {})
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise ConfigError(
+                f"{solver}: unknown option(s) {', '.join(unknown)}; allowed: "
+                + ", ".join(sorted(known)))
+        for name, choices in _CHOICES.items():
+            if name in options and options[name] not in choices:
+                raise ConfigError(f"{solver}: option {name!r} must be one of "
+                                  f"{', '.join(choices)}, got {options[name]!r}")
+        out: dict[str, Any] = {}
+        try:
+            for name, val in options.items():
+                if name in ("tol", "acceptable_tol", "regularization", "armijo", "backtrack",
+                            "min_step", "penalty_margin"):
+                    out[name] = float(val)
+                elif name == "max_iter":
+                    if int(val) != val or int(val) < 1:
+                        raise ValueError("an integer >= 1")
+                    out[name] = int(val)
+                elif name == "time_limit":
+                    out[name] = None if val is None else float(val)
+                elif name == "qp":
+                    if not isinstance(val, dict):
+                        raise ValueError("a table of QP solver settings")
+                    out[name] = dict(val)
+                elif name in ("fast_path", "warm_start", "rti_initial_sqp", "report_kkt"):
+                    if not isinstance(val, bool):
+                        raise ValueError("true or false")
+                    out[name] = val
+                else:
+                    out[name] = val
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{solver}: bad value {val!r} for option {name!r} ({exc})"
+                              ) from None
+        opts = cls(**out)
+        checks = [
+            ("tol", opts.tol > 0, "> 0"),
+            ("acceptable_tol", opts.acceptable_tol >= opts.tol, ">= tol"),
+            ("regularization", opts.regularization > 0, "> 0"),
+            ("armijo", 0 < opts.armijo < 0.5, "in (0, 0.5)"),
+            ("backtrack", 0 < opts.backtrack < 1, "in (0, 1)"),
+            ("min_step", 0 < opts.min_step < 1, "in (0, 1)"),
+            ("penalty_margin", opts.penalty_margin >= 0, ">= 0"),
+            ("time_limit", opts.time_limit is None or opts.time_limit > 0, "> 0 or none"),
+        ]
+        for name, ok, what in checks:
+            if not ok:
+                raise ConfigError(f"{solver}: option {name!r} must be {what}, "
+                                  f"got {getattr(opts, name)!r}")
+        return opts

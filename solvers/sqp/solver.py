@@ -1,0 +1,329 @@
+"""SQP and SQP-RTI on the common multiple-shooting NLP.
+
+**Full SQP** (``sqp:<qp solver>``). From the shifted guess ``w`` (initial state
+set to ``x̂_0``) and the shifted multipliers, repeat:
+
+1. *linearise*: ``f, g, ∇f, J_g`` at ``w``; stop when the KKT residual
+   (:mod:`mpcbench.kkt`) is ``<= tol``;
+2. *QP build*: ``P`` = exact Lagrangian Hessian (or objective Hessian for
+   Gauss–Newton) made positive definite block by block (:mod:`solvers.sqp.hessian`);
+3. *QP solve* (:mod:`solvers.sqp.qp`) for the step ``d`` and multipliers ``λ_QP``;
+4. *globalise*: backtracking line search on the ℓ1 merit function
+   ``φ(w) = f(w) + ν ‖c(w)‖₁`` (``c`` the constraint violations, ``ν`` kept at
+   ``(1 + margin) ‖λ_QP‖_∞``) with the Armijo condition
+   ``φ(w + αd) <= φ(w) + η α (∇fᵀd − ν ‖c(w)‖₁)``; then
+   ``w ← w + αd``, ``λ ← λ + α (λ_QP − λ)``.
+
+**SQP-RTI** (``sqp-rti:<qp solver>``, Diehl's real-time iteration): one QP per
+control step, split in a *preparation* phase that needs no measurement —
+linearise at the shifted guess, build the QP — and a *feedback* phase — insert
+the measured state ``x̂_0`` into the initial-value constraint ``x_0 − x̂_0 = 0``
+(the only place the state enters: gradient, Jacobian and Hessian do not depend on
+it), solve the QP, take the full step. Both phases are timed
+(``t_preparation``, ``t_feedback``). A cold start runs the full SQP once
+(``rti_initial_sqp``).
+
+Extras per solve: ``t_linearize``, ``t_qp_build``, ``t_qp_solve``,
+``t_globalize``, ``t_total`` (s), ``qp_iterations`` (summed over the QPs),
+``kkt_*`` residuals and ``qp_failures``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from mpcbench.errors import ConfigError, SolverUnavailableError
+from mpcbench.kkt import KktResidual, kkt_from_arrays
+from mpcbench.solution import Solution, Status
+from mpcbench.transcription import Transcription
+from solvers.sqp.evaluator import Linearization, NlpEvaluator
+from solvers.sqp.hessian import BlockConvexifier
+from solvers.sqp.options import SqpOptions
+from solvers.sqp.qp import (
+    ClarabelFastBackend,
+    OsqpFastBackend,
+    QpData,
+    QpsolversBackend,
+    QpStatus,
+    QpStructure,
+)
+
+QP_STATUS = {
+    QpStatus.MAX_ITER: Status.NUMERICAL_ERROR,
+    QpStatus.INFEASIBLE: Status.INFEASIBLE,
+    QpStatus.FAILED: Status.NUMERICAL_ERROR,
+}
+
+TIMERS = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
+
+
+def _qpsolvers_available() -> list[str]:
+    try:
+        import qpsolvers
+    except ImportError:
+        return []
+    return list(qpsolvers.available_solvers)
+
+
+class SqpSolver:
+    """Full SQP with QP subproblems solved by a ``qpsolvers`` solver (see module doc)."""
+
+    family = "sqp"
+    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "highs")
+    description = "SQP (convexified exact Hessian, l1-merit line search) with qpsolvers QPs"
+
+    def __init__(self, variant: str = "osqp"):
+        if variant not in self.variants:
+            raise ConfigError(f"unknown QP solver {variant!r} for {self.family}; use one of "
+                              + ", ".join(self.variants))
+        if variant not in _qpsolvers_available():
+            raise SolverUnavailableError(
+                f"{self.family}:{variant} needs the QP solver {variant!r}, which qpsolvers "
+                f"does not find here; available: {', '.join(self.available_variants())}")
+        self.variant = variant
+        self.name = f"{self.family}:{variant}"
+        self._last: dict[str, np.ndarray] | None = None
+
+    @classmethod
+    def available_variants(cls) -> list[str]:
+        have = set(_qpsolvers_available())
+        return [v for v in cls.variants if v in have]
+
+    # ----------------------------------------------------------------- setup
+    def setup(self, transcription: Transcription, options: dict[str, Any] | None = None) -> None:
+        self.opts = SqpOptions.from_dict(options, self.name)
+        self.nlp = nlp = transcription
+        self.ev = NlpEvaluator(nlp)
+        self.conv = BlockConvexifier(self.ev.hess_sparsity, self.opts.convexify,
+                                     self.opts.regularization)
+        j_idx, j_ptr, _ = self.ev.jac_pattern
+        self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
+                                     j_idx, j_ptr)
+        self.qp_backend = self._make_backend()
+        self._last = None
+
+    def _make_backend(self):
+        opts, s, nlp = self.opts, self.structure, self.nlp
+        if opts.fast_path and self.variant == "osqp":
+            return OsqpFastBackend(s, opts.qp)
+        if opts.fast_path and self.variant == "clarabel":
+            return ClarabelFastBackend(s, opts.qp, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
+        return QpsolversBackend(self.variant, s, opts.qp)
+
+    def reset(self) -> None:
+        self._last = None
+
+    # ----------------------------------------------------------------- pieces
+    def _start(self, x0: np.ndarray, guess: Solution | None, set_x0: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Primal start (inside the bounds) and shifted multipliers; ``True`` if warm."""
+        nlp = self.nlp
+        g = guess if guess is not None else nlp.initial_guess(x0)
+        w = np.clip(nlp.pack(g.X, g.U), nlp.lbw, nlp.ubw)
+        if set_x0:
+            w[: nlp.nx] = x0
+        warm = self.opts.warm_start and guess is not None and self._last is not None
+        if warm:
+            lam_g = nlp.shift_lam_g(self._last["lam_g"])
+            lam_w = nlp.shift_w(self._last["lam_w"])
+        else:
+            lam_g, lam_w = np.zeros(nlp.ng), np.zeros(nlp.n_w)
+        return w, lam_g, lam_w, warm
+
+    def _kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
+             lam_w: np.ndarray) -> KktResidual:
+        nlp = self.nlp
+        return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_matrix(lin.jac_nz), lam_g,
+                               lam_w, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
+
+    def _qp(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
+            lam_g: np.ndarray) -> QpData:
+        nlp = self.nlp
+        lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
+        Px = self.conv.convexify(self.ev.hessian_nz(w, par, 1.0, lam))
+        return QpData(Px=Px, q=lin.grad_f, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
+                      ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
+
+    def _violation(self, g: np.ndarray) -> float:
+        nlp = self.nlp
+        return float(np.sum(np.maximum(nlp.lbg - g, 0.0)) + np.sum(np.maximum(g - nlp.ubg, 0.0)))
+
+    def _line_search(self, w: np.ndarray, par: np.ndarray, lin: Linearization, d: np.ndarray,
+                     nu: float) -> tuple[float, bool]:
+        """Armijo backtracking on the ℓ1 merit function; ``(α, success)``."""
+        o = self.opts
+        phi0 = lin.f + nu * self._violation(lin.g)
+        slope = float(lin.grad_f @ d) - nu * self._violation(lin.g)
+        if slope >= 0:  # not a descent direction (inexact QP near a solution): full step
+            return 1.0, True
+        alpha = 1.0
+        nlp = self.nlp
+        while alpha >= o.min_step:
+            wt = np.clip(w + alpha * d, nlp.lbw, nlp.ubw)
+            phi = self.ev.objective(wt, par) + nu * self._violation(self.ev.constraints(wt, par))
+            if np.isfinite(phi) and phi <= phi0 + o.armijo * alpha * slope + 1e-14 * abs(phi0):
+                return alpha, True
+            alpha *= o.backtrack
+        return alpha, False
+
+    def _solution(self, w, lam_g, lam_w, status, iters, t0, timers, extras, cost=None):
+        nlp = self.nlp
+        X, U = nlp.unpack(w)
+        if status.ok and np.all(np.isfinite(w)):
+            self._last = {"lam_g": lam_g.copy(), "lam_w": lam_w.copy()}
+        else:
+            self._last = None
+        total = time.perf_counter() - t0
+        extras = {**timers, **extras, "t_total": total}
+        return Solution(X=X, U=U, status=status, iterations=iters, solve_time=total,
+                        cost=float("nan") if cost is None else float(cost),
+                        multipliers={"lam_g": lam_g, "lam_x": lam_w}, extras=extras)
+
+    def _invalid(self, x0: np.ndarray, t0: float) -> Solution | None:
+        if np.all(np.isfinite(x0)) and x0.size == self.nlp.nx:
+            return None
+        nlp = self.nlp
+        X = np.tile(np.nan_to_num(x0.reshape(-1)[: nlp.nx]) if x0.size == nlp.nx
+                    else np.zeros(nlp.nx), (nlp.N + 1, 1))
+        return Solution(X=X, U=np.zeros((nlp.N, nlp.nu)), status=Status.INVALID_INPUT,
+                        solve_time=time.perf_counter() - t0,
+                        extras={"message": f"initial state must be {nlp.nx} finite numbers"})
+
+    # ----------------------------------------------------------------- solve
+    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
+        t0 = time.perf_counter()
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        bad = self._invalid(x0, t0)
+        if bad is not None:
+            return bad
+        w, lam_g, lam_w, _ = self._start(x0, guess, set_x0=True)
+        return self._sqp(w, lam_g, lam_w, self.nlp.param_vector(x0, p), t0)
+
+    def _sqp(self, w: np.ndarray, lam_g: np.ndarray, lam_w: np.ndarray, par: np.ndarray,
+             t0: float) -> Solution:
+        o, nlp, ev = self.opts, self.nlp, self.ev
+        timers = dict.fromkeys(TIMERS, 0.0)
+        qp_iters, nu, it, kkt = 0, 0.0, 0, None
+        status, cost = Status.MAX_ITER, float("nan")
+        lin = None
+        d_prev = None
+        message = ""
+        while True:
+            ta = time.perf_counter()
+            try:
+                lin = ev.linearize(w, par)
+                kkt = self._kkt(w, lin, lam_g, lam_w)
+            except RuntimeError:  # evaluation error inside CasADi
+                status = Status.NUMERICAL_ERROR
+                break
+            timers["t_linearize"] += time.perf_counter() - ta
+            cost = lin.f
+            if not np.isfinite(kkt.max):
+                status = Status.NUMERICAL_ERROR
+                break
+            if kkt.max <= o.tol:
+                status = Status.SUCCESS
+                break
+            out_of_time = o.time_limit is not None and time.perf_counter() - t0 > o.time_limit
+            if it >= o.max_iter or out_of_time:
+                fail = Status.TIME_LIMIT if out_of_time else Status.MAX_ITER
+                status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
+                break
+            tb = time.perf_counter()
+            qp = self._qp(w, par, lin, lam_g)
+            t_hess = time.perf_counter() - tb
+            res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
+                                        lam_w if o.warm_start else None)
+            timers["t_qp_build"] += t_hess + res.t_build
+            timers["t_qp_solve"] += res.t_solve
+            qp_iters += res.iterations
+            it += 1
+            if not res.status.usable:
+                status = (Status.ACCEPTABLE if kkt.max <= o.acceptable_tol
+                          else QP_STATUS[res.status])
+                message = f"QP {res.status.value}: {res.message}"
+                break
+            tc = time.perf_counter()
+            alpha, ok = 1.0, True
+            if o.globalization == "merit":
+                nu = max(nu, (1.0 + o.penalty_margin) * float(np.max(np.abs(res.lam_g),
+                                                                     initial=0.0)))
+                alpha, ok = self._line_search(w, par, lin, res.d, nu)
+            timers["t_globalize"] += time.perf_counter() - tc
+            if not ok:
+                status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else Status.DIVERGED
+                message = "line search failed"
+                break
+            w = np.clip(w + alpha * res.d, nlp.lbw, nlp.ubw)
+            lam_g = lam_g + alpha * (res.lam_g - lam_g)
+            lam_w = lam_w + alpha * (res.lam_w - lam_w)
+            d_prev = None
+        extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu}
+        if kkt is not None:
+            extras.update(kkt.as_dict())
+        if message:
+            extras["message"] = message  # type: ignore[assignment]
+        return self._solution(w, lam_g, lam_w, status, it, t0, timers, extras, cost)
+
+
+class SqpRtiSolver(SqpSolver):
+    """SQP real-time iteration: one QP per control step (see module docstring)."""
+
+    family = "sqp-rti"
+    description = "SQP real-time iteration (one convexified QP per step) with qpsolvers QPs"
+
+    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
+        t0 = time.perf_counter()
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        bad = self._invalid(x0, t0)
+        if bad is not None:
+            return bad
+        nlp, ev, o = self.nlp, self.ev, self.opts
+        w, lam_g, lam_w, warm = self._start(x0, guess, set_x0=False)
+        if not warm and o.rti_initial_sqp:
+            w[: nlp.nx] = x0
+            sol = self._sqp(w, lam_g, lam_w, nlp.param_vector(x0, p), t0)
+            sol.extras["rti_initial_sqp"] = 1.0
+            return sol
+        timers = dict.fromkeys(TIMERS, 0.0)
+        # ---- preparation: linearise at the shifted guess, with x̂_0 := its own x_0
+        ta = time.perf_counter()
+        par = nlp.param_vector(w[: nlp.nx], p)
+        try:
+            lin = ev.linearize(w, par)
+        except RuntimeError:
+            return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, t0, timers, {})
+        tb = time.perf_counter()
+        qp = self._qp(w, par, lin, lam_g)
+        tc = time.perf_counter()
+        timers["t_linearize"] = tb - ta
+        timers["t_qp_build"] = tc - tb
+        # ---- feedback: the measured state enters the initial-value rows only
+        delta0 = x0 - w[: nlp.nx]
+        qp.lg = qp.lg.copy()
+        qp.ug = qp.ug.copy()
+        qp.lg[: nlp.nx] += delta0
+        qp.ug[: nlp.nx] += delta0
+        res = self.qp_backend.solve(qp, None, lam_g if o.warm_start else None,
+                                    lam_w if o.warm_start else None)
+        td = time.perf_counter()
+        timers["t_qp_build"] += res.t_build
+        timers["t_qp_solve"] = res.t_solve
+        extras = {"qp_iterations": float(res.iterations), "t_preparation": tc - ta,
+                  "t_feedback": td - tc}
+        if not res.status.usable:
+            extras["message"] = f"QP {res.status.value}: {res.message}"  # type: ignore
+            return self._solution(w, lam_g, lam_w, QP_STATUS[res.status], 1, t0, timers,
+                                  extras)
+        w = np.clip(w + res.d, nlp.lbw, nlp.ubw)
+        lam_g, lam_w = res.lam_g, res.lam_w
+        par = nlp.param_vector(x0, p)
+        cost = ev.objective(w, par)
+        sol = self._solution(w, lam_g, lam_w, Status.SUCCESS, 1, t0, timers, extras, cost)
+        if o.report_kkt:
+            lin = ev.linearize(w, par)
+            sol.extras.update(self._kkt(w, lin, lam_g, lam_w).as_dict())
+        return sol

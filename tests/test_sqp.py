@@ -1,0 +1,351 @@
+"""SQP / SQP-RTI backends and the KKT residual, checked against independent truth.
+
+Truth: finite differences of the Lagrangian, dense eigen-decompositions, Ipopt
+(tight tolerances, no bound relaxation) on instances sampled from closed-loop
+Ipopt runs of the 1D scenarios.
+
+Note on the input tolerance: the robot-velocity cost ``r_r u⁴/4`` is flat at
+``u = 0`` (the optimum of the last stage's robot velocity, which only moves the
+uncosted ``x_N``), so a KKT tolerance ``ε`` determines that input only to
+``(ε / r_r)^{1/3}``. Matching inputs to 1e-4 therefore needs stationarity near
+1e-13, which is why the comparisons run with ``tol`` 1e-13 (Clarabel's QP accuracy
+stops it a little above, at ACCEPTABLE with ``acceptable_tol`` 1e-8).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.errors import ConfigError
+from mpcbench.kkt import (
+    complementarity,
+    kkt_from_arrays,
+    kkt_residual,
+    lagrangian,
+    lagrangian_gradient,
+)
+from mpcbench.solution import Status
+from mpcbench.transcription import Transcription
+from solvers.sqp import SqpRtiSolver, SqpSolver
+from solvers.sqp.evaluator import NlpEvaluator
+from solvers.sqp.hessian import BlockConvexifier, lower_to_dense
+from solvers.sqp.qp import QpData, QpsolversBackend, QpStatus
+
+SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")
+CLARABEL_TIGHT = {"tol_feas": 1e-12, "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12}
+TIGHT = {
+    "osqp": {"tol": 1e-13, "max_iter": 300, "regularization": 1e-12},
+    "clarabel": {"tol": 1e-13, "max_iter": 150, "regularization": 1e-12,
+                 "acceptable_tol": 1e-8, "qp": CLARABEL_TIGHT},
+}
+
+
+def _problem(scenario: str, N: int):
+    prob = registry.formulation("canal", network="1d", settings={"N": N}).build(scenario)
+    return prob, Transcription(prob.ocp)
+
+
+def _instances(scenario: str, N: int, steps: int, picks: list[int]):
+    """States sampled from a short closed-loop Ipopt run."""
+    prob, tr = _problem(scenario, N)
+    ip = registry.solver("casadi:ipopt")
+    ip.setup(tr, {})
+    trace = run_closed_loop(prob, ip, tr, seed=3, steps=steps)
+    cols = [f"state_{n}" for n in prob.ocp.state_names]
+    return prob, tr, trace[cols].to_numpy()[picks]
+
+
+def _ipopt_reference(tr: Transcription, x0: np.ndarray):
+    S = ca.nlpsol("ref", "ipopt", tr.nlp_dict(), {
+        "print_time": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-14, "max_iter": 500,
+                  "bound_relax_factor": 0.0}})
+    g0 = tr.initial_guess(x0)
+    par = tr.param_vector(x0, None)
+    r = S(x0=tr.pack(g0.X, g0.U), p=par, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg)
+    assert S.stats()["success"], S.stats()["return_status"]
+    w = np.asarray(r["x"]).ravel()
+    return {"w": w, "f": float(r["f"]), "U": tr.unpack(w)[1], "par": par,
+            "lam_g": np.asarray(r["lam_g"]).ravel(), "lam_x": np.asarray(r["lam_x"]).ravel()}
+
+
+@pytest.fixture(scope="module")
+def small():
+    prob, tr, states = _instances("1S", 10, 25, [4, 24])
+    return prob, tr, states, [_ipopt_reference(tr, x) for x in states]
+
+
+# ------------------------------------------------------------------- KKT
+def test_lagrangian_gradient_matches_finite_differences(small):
+    _, tr, states, refs = small
+    rng = np.random.default_rng(0)
+    ref = refs[0]
+    w = ref["w"] + 1e-3 * rng.standard_normal(tr.n_w)
+    lam_g = rng.standard_normal(tr.ng)
+    lam_w = rng.standard_normal(tr.n_w)
+    fns = tr.functions
+    J = NlpEvaluator(tr).jac_matrix(np.asarray(fns["jac_g"](w, ref["par"]).nonzeros()))
+    grad = lagrangian_gradient(np.asarray(fns["grad_f"](w, ref["par"])).ravel(), J, lam_g, lam_w)
+    h = 1e-6
+    idx = rng.choice(tr.n_w, 40, replace=False)
+    fd = np.empty(idx.size)
+    for k, i in enumerate(idx):
+        e = np.zeros(tr.n_w)
+        e[i] = h
+        fd[k] = (lagrangian(tr, w + e, ref["par"], lam_g, lam_w)
+                 - lagrangian(tr, w - e, ref["par"], lam_g, lam_w)) / (2 * h)
+    np.testing.assert_allclose(grad[idx], fd, rtol=1e-6, atol=1e-7)
+    res = kkt_residual(tr, w, ref["par"], lam_g, lam_w)
+    assert res.stationarity == pytest.approx(np.max(np.abs(grad)), rel=1e-12)
+
+
+def test_kkt_small_at_ipopt_optimum_and_large_elsewhere(small):
+    _, tr, _, refs = small
+    ref = refs[0]
+    at = kkt_residual(tr, ref["w"], ref["par"], ref["lam_g"], ref["lam_x"])
+    assert at.max < 1e-8
+    off = kkt_residual(tr, ref["w"] + 1e-2, ref["par"], ref["lam_g"], ref["lam_x"])
+    assert off.stationarity > 1e-5 and off.primal > 1e-4
+
+
+def test_kkt_closed_form_box_qp():
+    # min ½(w−2)² s.t. w <= 1  ->  w* = 1, λ* = 1 (upper bound active, positive)
+    w, lb, ub = np.array([1.0]), np.array([-np.inf]), np.array([1.0])
+    empty = np.zeros(0)
+    J = np.zeros((0, 1))
+    good = kkt_from_arrays(w, empty, w - 2, J, empty, np.array([1.0]), empty, empty, lb, ub)
+    assert good.max == 0.0
+    wrong_sign = kkt_from_arrays(w, empty, w - 2, J, empty, np.array([-1.0]), empty, empty,
+                                 lb, ub)
+    assert wrong_sign.stationarity == pytest.approx(2.0)
+    assert wrong_sign.complementarity == pytest.approx(1.0)  # pushes on an infinite bound
+    inner = np.array([0.5])
+    comp = complementarity(inner, np.array([1.0]), lb, ub)
+    assert comp == pytest.approx(0.5)  # λ (ub − w) = 1 · 0.5
+    infeasible = kkt_from_arrays(np.array([1.5]), empty, np.array([-0.5]), J, empty,
+                                 np.zeros(1), empty, empty, lb, ub)
+    assert infeasible.primal == pytest.approx(0.5)
+
+
+# --------------------------------------------------------------- Hessian
+@pytest.mark.parametrize("method", ["clip", "mirror"])
+def test_block_convexification_equals_dense_eigen_modification(small, method):
+    _, tr, _, refs = small
+    ev = NlpEvaluator(tr)
+    rng = np.random.default_rng(1)
+    nz = ev.hessian_nz(refs[0]["w"], refs[0]["par"], 1.0, 10 * rng.standard_normal(tr.ng))
+    H = lower_to_dense(ev.hess_sparsity, nz)
+    conv = BlockConvexifier(ev.hess_sparsity, method, 1e-6)
+    P = conv.full(conv.convexify(nz)).toarray()
+    mu, V = np.linalg.eigh(H)  # H is block diagonal: dense modification = blockwise
+    mu = np.abs(mu) if method == "mirror" else mu
+    np.testing.assert_allclose(P, V @ np.diag(np.maximum(mu, 1e-6)) @ V.T, atol=1e-10)
+    assert np.linalg.eigvalsh(P).min() >= 1e-6 * (1 - 1e-6)
+
+
+def test_definite_blocks_are_left_exact(small):
+    _, tr, _, refs = small
+    ev = NlpEvaluator(tr)
+    nz = ev.hessian_nz(refs[0]["w"], refs[0]["par"], 1.0, np.zeros(tr.ng))
+    conv = BlockConvexifier(ev.hess_sparsity, "clip", 1e-8)
+    H = lower_to_dense(ev.hess_sparsity, nz) + np.eye(tr.n_w)  # shift: all blocks PD
+    shifted = nz.copy()
+    rows = np.asarray(ev.hess_sparsity.row())
+    cols = np.repeat(np.arange(tr.n_w), np.diff(np.asarray(ev.hess_sparsity.colind())))
+    shifted[rows == cols] += 1.0
+    missing = np.setdiff1d(np.arange(tr.n_w), rows[rows == cols])
+    H[missing, missing] = 1e-8  # structurally empty diagonal gets δ
+    P = conv.full(conv.convexify(shifted)).toarray()
+    np.testing.assert_allclose(P, H, atol=1e-14)
+    assert conv.n_modified == 0
+
+
+# ---------------------------------------------------------- vs Ipopt
+def _check_against(tr, x0, ref, variant, options):
+    s = SqpSolver(variant)
+    s.setup(tr, options)
+    sol = s.solve(x0, None, None)
+    assert sol.status.ok, (variant, sol.status, sol.extras.get("message"))
+    rel = abs(sol.cost - ref["f"]) / abs(ref["f"])
+    du = float(np.max(np.abs(sol.U - ref["U"])))
+    return rel, du, sol
+
+
+@pytest.mark.parametrize("variant", ["osqp", "clarabel"])
+def test_sqp_reaches_ipopt_optimum_small(small, variant):
+    _, tr, states, refs = small
+    for x0, ref in zip(states, refs, strict=True):
+        rel, du, sol = _check_against(tr, x0, ref, variant, TIGHT[variant])
+        assert rel <= 1e-6 and du <= 1e-4, (rel, du)
+        X = tr.simulate(x0, sol.U)
+        assert np.max(np.abs(X - sol.X)) < 1e-8  # the plan is dynamically consistent
+
+
+@pytest.mark.parametrize("variant", ["osqp", "clarabel"])
+def test_fast_path_and_qpsolvers_path_agree(small, variant):
+    _, tr, states, _ = small
+    sols = []
+    for fast in (True, False):
+        s = SqpSolver(variant)
+        s.setup(tr, {"tol": 1e-9, "fast_path": fast})
+        sols.append(s.solve(states[1], None, None))
+    assert all(sol.status == Status.SUCCESS for sol in sols)
+    assert abs(sols[0].cost - sols[1].cost) <= 1e-9 * abs(sols[0].cost)
+    assert sols[0].iterations == sols[1].iterations
+
+
+@pytest.mark.parametrize("variant", ["piqp", "proxqp", "daqp"])
+def test_other_qp_solvers_reach_the_optimum(small, variant):
+    if variant not in SqpSolver.available_variants():
+        pytest.skip(f"{variant} not installed")
+    _, tr, states, refs = small
+    s = SqpSolver(variant)
+    s.setup(tr, {"tol": 1e-9, "max_iter": 100})
+    sol = s.solve(states[0], None, None)
+    assert sol.status.ok
+    assert abs(sol.cost - refs[0]["f"]) <= 1e-6 * abs(refs[0]["f"])
+
+
+def test_gauss_newton_and_mirror_reach_the_same_optimum(small):
+    _, tr, states, refs = small
+    for opts in ({"hessian": "gauss-newton"}, {"convexify": "mirror"}):
+        s = SqpSolver("osqp")
+        s.setup(tr, {"tol": 1e-9, "max_iter": 200, **opts})
+        sol = s.solve(states[0], None, None)
+        assert sol.status.ok, opts
+        assert abs(sol.cost - refs[0]["f"]) <= 1e-6 * abs(refs[0]["f"])
+
+
+def test_timing_split_and_warm_start(small):
+    prob, tr, states, _ = small
+    s = SqpSolver("osqp")
+    s.setup(tr, {"tol": 1e-8})
+    first = s.solve(states[0], None, None)
+    keys = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize", "t_total",
+            "qp_iterations")
+    assert all(k in first.extras for k in keys)
+    parts = sum(first.extras[k] for k in keys[:4])
+    assert parts <= first.extras["t_total"] + 1e-9
+    # warm start from the shifted plan at the predicted next state: fewer iterations
+    again = s.solve(first.X[1], None, first.shifted())
+    assert again.status == Status.SUCCESS
+    assert again.iterations < first.iterations
+
+
+# ---------------------------------------------------------------- RTI
+def test_rti_closed_loop_tracks_full_sqp():
+    prob, tr = _problem("1S", 10)
+    runs = {}
+    for name in ("sqp:osqp", "sqp-rti:osqp"):
+        s = registry.solver(name)
+        s.setup(tr, {"tol": 1e-8})
+        runs[name] = run_closed_loop(prob, s, tr, seed=5, steps=25)
+    rti = runs["sqp-rti:osqp"]
+    assert not rti["fallback"].any()
+    assert (rti["iterations"] == 1).iloc[1:].all()
+    for col in ("extra_t_preparation", "extra_t_feedback", "extra_t_qp_solve"):
+        assert col in rti and rti[col].iloc[1:].notna().all()
+    cols = [c for c in rti if c.startswith("input_")]
+    # same plant noise, so the applied inputs stay close to the converged controller's
+    gap = np.abs(rti[cols].to_numpy() - runs["sqp:osqp"][cols].to_numpy()).max()
+    assert gap < 5e-3
+
+
+def test_rti_step_contracts_the_kkt_residual(small):
+    """One RTI QP from the shifted converged plan is a (convexified) Newton step.
+
+    (Inputs need not contract uniformly: the robot velocity's quartic cost is
+    nearly flat, so a single step can move it a lot; the KKT residual must drop.)
+    """
+    _, tr, states, _ = small
+    rti = SqpRtiSolver("osqp")
+    rti.setup(tr, {"tol": 1e-10, "report_kkt": True})
+    first = rti.solve(states[0], None, None)  # cold start: full SQP
+    assert first.extras.get("rti_initial_sqp") == 1.0
+    guess = first.shifted()
+    x1 = first.X[1]  # the predicted next state
+    par = tr.param_vector(x1, None)
+    before = kkt_residual(tr, tr.pack(guess.X, guess.U), par,
+                          tr.shift_lam_g(first.multipliers["lam_g"]),
+                          tr.shift_w(first.multipliers["lam_x"]))
+    step = rti.solve(x1, None, guess)
+    assert step.status == Status.SUCCESS and step.iterations == 1
+    assert step.extras["t_preparation"] + step.extras["t_feedback"] <= step.extras["t_total"]
+    after = max(step.extras[k] for k in ("kkt_stationarity", "kkt_primal",
+                                         "kkt_complementarity"))
+    assert after < 0.05 * before.max, (before, after)
+
+
+# ------------------------------------------------- failures and config
+def test_qp_failure_maps_to_status_and_never_raises(small):
+    _, tr, states, _ = small
+    s = SqpSolver("osqp")
+    s.setup(tr, {"tol": 1e-12, "qp": {"max_iter": 1, "polishing": False}})
+    sol = s.solve(states[0], None, None)
+    assert not sol.status.ok
+    assert sol.status == Status.NUMERICAL_ERROR
+    assert "QP" in sol.extras["message"]
+
+
+def test_infeasible_qp_is_reported_not_raised(small):
+    _, tr, _, _ = small
+    s = SqpSolver("clarabel")
+    s.setup(tr, {"fast_path": False})
+    backend = s.qp_backend
+    assert isinstance(backend, QpsolversBackend)
+    n, m = tr.n_w, tr.ng
+    qp = QpData(Px=np.ones(s.conv.nnz), q=np.zeros(n), Ax=np.ones(s.ev.jac_pattern[0].size),
+                lg=np.zeros(m), ug=np.zeros(m), lb=np.ones(n), ub=-np.ones(n))
+    res = backend.solve(qp, None, None, None)
+    assert res.status in (QpStatus.INFEASIBLE, QpStatus.FAILED)
+
+
+def test_invalid_state_is_reported(small):
+    _, tr, states, _ = small
+    for cls in (SqpSolver, SqpRtiSolver):
+        s = cls("osqp")
+        s.setup(tr, {})
+        x0 = states[0].copy()
+        x0[2] = np.nan
+        assert s.solve(x0, None, None).status == Status.INVALID_INPUT
+
+
+@pytest.mark.parametrize("options, needle", [
+    ({"tolerance": 1e-6}, "tolerance"),
+    ({"hessian": "bfgs"}, "hessian"),
+    ({"max_iter": 0}, "max_iter"),
+    ({"armijo": 0.9}, "armijo"),
+    ({"fast_path": "yes"}, "fast_path"),
+])
+def test_bad_options_raise_config_error(small, options, needle):
+    _, tr, _, _ = small
+    with pytest.raises(ConfigError, match=needle):
+        SqpSolver("osqp").setup(tr, options)
+
+
+def test_names_resolve_through_the_registry():
+    for name in ("sqp:osqp", "sqp:clarabel", "sqp-rti:osqp", "sqp-rti:clarabel"):
+        s = registry.solver(name)
+        assert s.name == name
+    assert {"osqp", "clarabel"} <= set(SqpSolver.available_variants())
+
+
+# ------------------------------------------------------------------ slow
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["osqp", "clarabel"])
+def test_sqp_reaches_ipopt_optimum_on_20_instances(variant):
+    """4 states from each of the 5 1D scenarios (N = 30), as the issue asks."""
+    results = []
+    for scenario in SCENARIOS:
+        _, tr, states = _instances(scenario, 30, 40, [5, 15, 25, 39])
+        for x0 in states:
+            ref = _ipopt_reference(tr, x0)
+            rel, du, _ = _check_against(tr, x0, ref, variant, TIGHT[variant])
+            results.append((scenario, rel, du))
+    bad = [r for r in results if not (r[1] <= 1e-6 and r[2] <= 1e-4)]
+    assert len(results) == 20
+    assert not bad, bad
