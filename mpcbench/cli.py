@@ -32,7 +32,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     executor = args.executor or study.executor
     print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
     execute(runs, store, executor=executor, workers=args.workers or study.workers,
-            show_progress=not args.quiet)
+            show_progress=not args.quiet, address=args.address or study.address)
     report = write_report(output, figures=not args.no_figures)
     print(tables_markdown(store))
     del report
@@ -81,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a study (default: the built-in quick study)")
     run.add_argument("study", nargs="?", help="study TOML file")
     run.add_argument("--output", "-o", help="results folder (default: the study's)")
-    run.add_argument("--executor", choices=["serial", "process"], help="override the study's")
+    run.add_argument("--executor", choices=["serial", "process", "dask"],
+                     help="override the study's")
+    run.add_argument("--address", help="dask scheduler, e.g. tcp://HOST:8786 "
+                     "(default with --executor dask: a local cluster)")
     run.add_argument("--workers", type=int, help="process-pool size (default: one per core)")
     run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
     run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")

@@ -9,6 +9,7 @@ interrupted study resumes where it stopped.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing
 import os
 import platform
@@ -22,6 +23,7 @@ from tqdm import tqdm
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.errors import ConfigError, MpcbenchError
 from mpcbench.metrics import run_metrics
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
@@ -131,8 +133,16 @@ def resolve_durations(runs: list[RunSpec]) -> list[RunSpec]:
 
 
 def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
-            workers: int | None = None, show_progress: bool = True) -> list[str]:
-    """Run every unfinished run of ``runs``; returns the ids of runs done now."""
+            workers: int | None = None, show_progress: bool = True,
+            address: str | None = None) -> list[str]:
+    """Run every unfinished run of ``runs``; returns the ids of runs done now.
+
+    ``executor``: ``"serial"``, ``"process"`` (a local pool, one worker per core by
+    default) or ``"dask"`` (a ``dask.distributed`` scheduler at ``address``, or a
+    ``LocalCluster`` of ``workers`` processes without one). Every run seeds its own
+    generator, so traces do not depend on the executor or the number of workers.
+    A run that raises is reported and recorded in ``failed_runs.json``; the others go on.
+    """
     runs = resolve_durations(runs)
     todo = [r for r in runs if not store.has(r.run_id)]
     skipped = len(runs) - len(todo)
@@ -144,29 +154,81 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
     bar = tqdm(total=total, desc=desc, unit=" sim-s", disable=not show_progress,
                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s "
                "[{elapsed}<{remaining}]")
-    try:
-        if executor == "serial" or (workers or 2) == 1 or len(todo) == 1:
-            for run in todo:
-                rid, _ = execute_run(run, str(store.root), progress=bar.update)
-                done.append(rid)
+    failures: dict[str, str] = {}
+
+    def finished(run: RunSpec, error: BaseException | None) -> None:
+        if error is None:
+            done.append(run.run_id)
+        elif isinstance(error, MpcbenchError):
+            raise error  # a configuration problem: every further run would fail alike
         else:
-            workers = workers or os.cpu_count() or 1
-            # runs of one group go to the same worker when possible: order by group
-            todo.sort(key=lambda r: r.group_key)
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers,
-                                                               mp_context=ctx) as pool:
-                queue = manager.Queue()
-                pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
-                           for r in todo}
-                while pending:
-                    finished, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                    while not queue.empty():
-                        bar.update(queue.get())
-                    for fut in finished:
-                        pending.pop(fut)
-                        rid, _ = fut.result()
-                        done.append(rid)
+            failures[run.run_id] = f"{type(error).__name__}: {error}"
+            bar.write(f"run {run.run_id} failed: {failures[run.run_id]}")
+
+    todo.sort(key=lambda r: r.group_key)  # runs of one group share a prepared solver
+    try:
+        if executor == "dask":
+            _run_dask(todo, store, workers, address, bar, finished)
+        elif executor == "serial" or workers == 1 or len(todo) == 1:
+            for run in todo:
+                try:
+                    execute_run(run, str(store.root), progress=bar.update)
+                except Exception as exc:  # noqa: BLE001 - recorded, study goes on
+                    finished(run, exc)
+                else:
+                    finished(run, None)
+        else:
+            _run_process_pool(todo, store, workers or os.cpu_count() or 1, bar, finished)
     finally:
         bar.close()
+        if failures:
+            _record_failures(store, failures)
     return done
+
+
+def _record_failures(store: ResultsStore, failures: dict[str, str]) -> None:
+    path = store.root / "failed_runs.json"
+    old = json.loads(path.read_text()) if path.exists() else {}
+    old.update(failures)
+    path.write_text(json.dumps(old, indent=1))
+
+
+def _run_process_pool(todo, store, workers, bar, finished) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers,
+                                                       mp_context=ctx) as pool:
+        queue = manager.Queue()
+        pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
+                   for r in todo}
+        while pending:
+            ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                bar.update(queue.get())
+            for fut in ready:
+                finished(pending.pop(fut), fut.exception())
+
+
+def _run_dask(todo, store, workers, address, bar, finished) -> None:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ConfigError("executor 'dask' needs dask.distributed: "
+                          "pip install 'mpcbench[dask]'") from None
+    if address:
+        client = Client(address)
+        cluster = None
+    else:
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = {client.submit(execute_run, r, str(store.root.resolve()), pure=False): r
+                   for r in todo}
+        for fut in as_completed(list(futures)):
+            run = futures[fut]
+            bar.update(run.duration)
+            finished(run, fut.exception())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

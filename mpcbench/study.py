@@ -9,7 +9,8 @@ options, seeds, duration and where results go::
     seeds = 3                       # a count (0, 1, 2) or an explicit list [4, 7]
     duration = 300.0                # s; default: the formulation's
     output = "results/quick"        # relative to the current directory
-    executor = "process"            # "serial" or "process" (one worker per core)
+    executor = "process"            # "serial", "process" (one worker per core) or "dask"
+    address = "tcp://host:8786"     # dask scheduler (default: a local cluster)
 
     [formulation_options]
     network = "1d"
@@ -66,8 +67,9 @@ class StudySpec(BaseModel):
     seeds: int | list[int] = 3
     duration: float | None = Field(None, gt=0)
     output: str | None = None
-    executor: Literal["serial", "process"] = "process"
+    executor: Literal["serial", "process", "dask"] = "process"
     workers: int | None = Field(None, ge=1)
+    address: str | None = None
 
     @field_validator("seeds")
     @classmethod
