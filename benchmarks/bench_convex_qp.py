@@ -1,0 +1,139 @@
+"""Benchmark of the convex-relaxed QP backend next to Ipopt, all measured within one run.
+
+Two parts (``--part timing``, ``--part closed-loop`` or ``--part all``):
+
+* **timing** — per-step solve time of the first solve (which includes cvxpy's
+  one-time DPP canonicalisation and the QP solver's setup) against the later
+  solves, median and p95, for each ``convex-qp`` variant and mode and for
+  ``casadi:ipopt``, on one closed loop of the 1D canal;
+* **closed-loop** — violation % and MAE of the true levels (thesis Table 5.1
+  shape, :func:`mpcbench.metrics.run_metrics`) on every 1D scenario over seeds,
+  each solver on the same seeds, plus the mean gap between the QP plan's
+  common-NLP cost and its own relaxed objective.
+
+Usage::
+
+    python benchmarks/bench_convex_qp.py --part timing --steps 60
+    python benchmarks/bench_convex_qp.py --part closed-loop --steps 2000 --seeds 10
+
+Only one process runs at a time; numbers are medians or ratios of this run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import pandas as pd
+
+from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.metrics import run_metrics
+from mpcbench.transcription import Transcription
+
+SCENARIOS_1D = ("none", "1S", "2S", "1SA", "2SA")
+
+
+def make_solver(name: str, transcription: Transcription) -> tuple[object, float]:
+    """``(solver, setup seconds)`` for ``family:variant[@mode]``."""
+    base, _, mode = name.partition("@")
+    solver = registry.solver(base)
+    options = {"mode": mode} if mode else {}
+    t0 = time.perf_counter()
+    solver.setup(transcription, options)
+    return solver, time.perf_counter() - t0
+
+
+def timing(solvers: list[str], scenario: str, steps: int, seed: int) -> pd.DataFrame:
+    problem = registry.formulation("canal", network="1d").build(scenario)
+    nlp = Transcription(problem.ocp)
+    rows = []
+    for name in solvers:
+        solver, setup = make_solver(name, nlp)
+        trace = run_closed_loop(problem, solver, nlp, seed=seed, steps=steps)
+        st = trace["solve_time"].to_numpy() * 1e3
+        later = st[1:]
+        row = {"solver": name, "setup_s": setup, "first_ms": st[0],
+               "later_p50_ms": float(np.median(later)),
+               "later_p95_ms": float(np.percentile(later, 95)),
+               "iters_p50": float(np.median(trace["iterations"])),
+               "failures": int(trace["fallback"].sum())}
+        for key in ("t_qp", "t_linearise"):
+            col = f"extra_{key}"
+            if col in trace:
+                row[f"{key}_p50_ms"] = float(np.median(trace[col].to_numpy()[1:]) * 1e3)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def closed_loop(solvers: list[str], scenarios: list[str], steps: int,
+                seeds: list[int]) -> pd.DataFrame:
+    rows = []
+    for scenario in scenarios:
+        problem = registry.formulation("canal", network="1d").build(scenario)
+        nlp = Transcription(problem.ocp)
+        for name in solvers:
+            solver, _ = make_solver(name, nlp)
+            for seed in seeds:
+                trace = run_closed_loop(problem, solver, nlp, seed=seed, steps=steps)
+                m = run_metrics(problem.metrics, trace, problem.ocp.state_names,
+                                problem.sampling_time)
+                row = {"scenario": scenario, "solver": name, "seed": seed,
+                       "violation_pct": m["violation_pct_mean"], "mae": m["mae_mean"],
+                       "closed_loop_cost": m["closed_loop_cost"], "failures": m["failures"],
+                       "solve_p50_ms": 1e3 * m["solve_time_p50"],
+                       "robot_travel": m["robot_travel"]}
+                if "extra_qp_objective" in trace:
+                    row["nlp_violation_p50"] = float(trace["extra_nlp_violation"].median())
+                rows.append(row)
+                print(f"  {scenario:5s} {name:26s} seed {seed}: viol {row['violation_pct']:.2f}% "
+                      f"MAE {row['mae']:.4f} failures {row['failures']}", flush=True)
+    return pd.DataFrame(rows)
+
+
+def markdown(df: pd.DataFrame, digits: int = 4) -> str:
+    """A Markdown table (pandas' ``to_markdown`` needs the optional ``tabulate``)."""
+    def fmt(v: object) -> str:
+        return f"{v:.{digits}g}" if isinstance(v, (float, np.floating)) else str(v)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |",
+             "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--part", choices=("timing", "closed-loop", "all"), default="all")
+    ap.add_argument("--solvers", nargs="+", default=[
+        "convex-qp:clarabel@rti", "convex-qp:clarabel@scp", "convex-qp:osqp@rti",
+        "convex-qp:osqp@scp", "casadi:ipopt"])
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS_1D))
+    ap.add_argument("--steps", type=int, default=None,
+                    help="control steps per run (default: 60 for timing, 2000 for closed loop)")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--csv", default=None, help="write the closed-loop rows to this CSV")
+    args = ap.parse_args()
+    pd.set_option("display.width", 200)
+    if args.part in ("timing", "all"):
+        tab = timing(args.solvers, "1S", args.steps or 60, seed=0)
+        print("\n## Per-step solve time, 1D canal scenario 1S, N = 30 (ms)\n")
+        print(markdown(tab, 3))
+    if args.part in ("closed-loop", "all"):
+        rows = closed_loop(args.solvers, args.scenarios, args.steps or 2000,
+                           list(range(args.seeds)))
+        if args.csv:
+            rows.to_csv(args.csv, index=False)
+        summary = rows.groupby(["scenario", "solver"], sort=False).agg(
+            violation_pct=("violation_pct", "mean"), violation_sd=("violation_pct", "std"),
+            mae=("mae", "mean"), cost=("closed_loop_cost", "mean"),
+            failures=("failures", "sum"), solve_p50_ms=("solve_p50_ms", "median"),
+            runs=("seed", "count"))
+        steps = args.steps or 2000
+        print(f"\n## Closed loop, 1D canal, {steps} steps, seeds 0..{args.seeds - 1}\n")
+        print(markdown(summary.reset_index()))
+
+
+if __name__ == "__main__":
+    main()
