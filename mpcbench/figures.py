@@ -79,3 +79,100 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
+
+
+def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> Path:
+    """True levels and robot positions over many runs: median and min–max band (Figs 5.5–5.8)."""
+    metas = [store.meta(r) for r in run_ids]
+    traces = [store.trace(r) for r in run_ids]
+    meta = metas[0]
+    names = meta["output_names"]
+    upper, ref = np.array(meta["upper"]), np.array(meta["reference"])
+    groups, snames = meta.get("state_groups", {}), meta["state_names"]
+    robot_cols = [f"state_{snames[i]}" for i in groups.get("robot_position", [])]
+    n_steps = min(len(t) for t in traces)
+    t = traces[0]["time"].to_numpy()[:n_steps]
+    rows = len(names) + (1 if robot_cols else 0)
+    fig, axes = plt.subplots(rows, 1, figsize=(10, 1.5 * rows + 0.8), sharex=True)
+    axes = np.atleast_1d(axes)
+
+    def band(ax, cols, color, label):
+        data = np.stack([tr[cols].to_numpy()[:n_steps] for tr in traces])
+        ax.fill_between(t, data.min(axis=0), data.max(axis=0), color=color, alpha=0.25,
+                        lw=0, label=f"{label} min–max")
+        ax.plot(t, np.median(data, axis=0), color=color, lw=0.8, label=f"{label} median")
+
+    for i, n in enumerate(names):
+        ax = axes[i]
+        band(ax, f"true_level_{n}", "tab:orange", "true level")
+        ax.axhline(ref[i], color="green", ls="--", lw=0.8)
+        ax.axhline(upper[i], color="red", ls="--", lw=0.8)
+        ax.set_ylabel(n, rotation=0, labelpad=14)
+    if robot_cols:
+        for j, c in enumerate(robot_cols):
+            band(axes[-1], c, f"C{j}", c.removeprefix("state_"))
+        axes[-1].set_ylabel("robots")
+        axes[-1].legend(loc="upper right", fontsize=6, ncol=4)
+    axes[0].legend(loc="lower left", fontsize=7, ncol=2)
+    axes[-1].set_xlabel("time [s]")
+    cfg = meta["config"]
+    fig.suptitle(f"{len(run_ids)} runs: {cfg['formulation_options'].get('network', '')} "
+                 f"{cfg['scenario']} — {cfg['solver_label']} (reference green, limit red)")
+    fig.tight_layout()
+    out = out_dir / f"envelope_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path | None:
+    """Robot paths over the network map (Figs 5.10–5.17); ``None`` unless robots move in 2D."""
+    meta = store.meta(run_id)
+    info = meta.get("problem", {})
+    if info.get("dimension") != 2 or not meta.get("state_groups", {}).get("robot_position"):
+        return None
+    pos = np.array(info["pool_positions"])
+    tr = store.trace(run_id)
+    snames = meta["state_names"]
+    idx = meta["state_groups"]["robot_position"]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for a, b in info.get("gate_links", []):
+        if a >= 0 and b >= 0:
+            ax.plot(*pos[[a, b]].T, color="lightsteelblue", lw=6, zorder=1, solid_capstyle="round")
+    ax.scatter(*pos.T, s=250, color="steelblue", zorder=2)
+    for i, name in enumerate(meta["output_names"]):
+        ax.annotate(name, pos[i], ha="center", va="center", color="white", fontsize=7, zorder=3)
+    t = tr["time"].to_numpy()
+    for j in range(len(idx) // 2):
+        xy = tr[[f"state_{snames[idx[2 * j]]}", f"state_{snames[idx[2 * j + 1]]}"]].to_numpy()
+        ax.plot(*xy.T, lw=0.6, color=f"C{j + 1}", alpha=0.6, zorder=4)
+        sc = ax.scatter(*xy.T, c=t, s=2, cmap="viridis", zorder=5)
+        ax.plot(*xy[0], marker="o", color=f"C{j + 1}", ms=7, zorder=6, label=f"robot {j + 1} start")
+    fig.colorbar(sc, ax=ax, label="time [s]")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.legend(loc="lower right", fontsize=7)
+    cfg = meta["config"]
+    ax.set_title(f"robot paths: {cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
+    fig.tight_layout()
+    out = out_dir / f"paths_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}_" \
+                    f"seed{cfg['seed']}.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def solve_time_figure(summary_traces: dict[str, np.ndarray], out_dir: Path) -> Path:
+    """Distribution of per-step solve times per backend (log scale)."""
+    fig, ax = plt.subplots(figsize=(8, 0.5 + 0.45 * len(summary_traces)))
+    labels = list(summary_traces)
+    data = [1e3 * np.asarray(summary_traces[k]) for k in labels]
+    ax.boxplot(data, orientation="horizontal", tick_labels=labels, flierprops={"ms": 2})
+    ax.set_xscale("log")
+    ax.set_xlabel("solve time per step [ms]")
+    fig.tight_layout()
+    out = out_dir / "solve_times.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out

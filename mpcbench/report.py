@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench.results import ResultsStore
+from mpcbench.stats import mean_ci
 from mpcbench.thesis import PUBLISHED
 
 
@@ -56,11 +57,23 @@ def _scenario_order(block: pd.DataFrame) -> list[str]:
     return [s for s in canonical if s in present] + [s for s in present if s not in canonical]
 
 
+def _with_ci(values: pd.Series) -> str:
+    m, lo, hi = mean_ci(values)
+    if lo == hi:
+        return _fmt(m)
+    return f"{_fmt(m)} ({_fmt(lo)}–{_fmt(hi)})"
+
+
 def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
-               order: list[str] | None = None) -> pd.DataFrame:
-    """Mean over seeds of ``metric`` per output; one row per (solver, scenario)."""
+               order: list[str] | None = None, ci: bool = False) -> pd.DataFrame:
+    """Mean over seeds of ``metric`` per output; one row per (solver, scenario).
+
+    With ``ci`` each cell also shows the 95% bootstrap interval over seeds
+    (:mod:`mpcbench.stats`).
+    """
     cols = [f"{metric}_{o}" for o in outputs]
-    g = summary.groupby(["solver_label", "scenario"], sort=False)[cols].mean().reset_index()
+    grouped = summary.groupby(["solver_label", "scenario"], sort=False)[cols]
+    g = (grouped.agg(_with_ci) if ci else grouped.mean()).reset_index()
     if order:
         g["_o"] = g["scenario"].map({s: i for i, s in enumerate(order)})
         g = g.sort_values(["solver_label", "_o"]).drop(columns="_o")
@@ -111,8 +124,8 @@ def tables_markdown(store: ResultsStore) -> str:
         parts.append(f"## Network `{network}` ({span:g} s runs)\n")
         for metric, title in (("violation_pct", "Mean constraint violations [%]"),
                               ("mae", "Mean MAE")):
-            parts.append(f"### {title} per pool\n")
-            parts.append(_markdown(pool_table(block, metric, outputs, order)) + "\n")
+            parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n")
+            parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
             pub = thesis_table(network, metric, order)
             if pub is not None:
                 parts.append(f"Thesis {label} (C/GMRES, 50 runs):\n")
@@ -122,23 +135,36 @@ def tables_markdown(store: ResultsStore) -> str:
     return "\n".join(parts)
 
 
+def _figures(store: ResultsStore, fig_dir: Path) -> str:
+    """Render the figures and return the Markdown that shows them."""
+    from mpcbench import figures
+
+    fig_dir.mkdir(exist_ok=True)
+    summary = store.summary()
+    lines = ["## Figures\n"]
+    times: dict[str, list[np.ndarray]] = {}
+    for (_, scenario, solver), grp in summary.groupby(
+            [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
+        ids = grp.sort_values("seed")["run_id"].tolist()
+        made = [figures.single_run_figure(store, ids[0], fig_dir)]
+        if len(ids) > 1:
+            made.append(figures.envelope_figure(store, ids, fig_dir))
+        made.append(figures.robot_paths_figure(store, ids[0], fig_dir))
+        lines.append(f"### {scenario} — {solver}\n")
+        lines += [f"![{p.stem}](figures/{p.name})\n" for p in made if p is not None]
+        times.setdefault(solver, []).extend(store.trace(r)["solve_time"].to_numpy()
+                                            for r in ids)
+    path = figures.solve_time_figure({k: np.concatenate(v) for k, v in times.items()}, fig_dir)
+    lines.append(f"### Solve time per step\n\n![solve times](figures/{path.name})\n")
+    return "\n".join(lines)
+
+
 def write_report(results_dir: str | Path, figures: bool = True) -> str:
     store = ResultsStore(results_dir)
     store.write_summary()
     text = "# mpcbench report\n\n" + tables_markdown(store)
     if figures and store.run_ids():
-        from mpcbench.figures import single_run_figure
-
-        fig_dir = Path(results_dir) / "figures"
-        fig_dir.mkdir(exist_ok=True)
-        summary = store.summary()
-        lines = ["## Figures\n"]
-        for (_, scenario, solver), grp in summary.groupby(
-                [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
-            rid = grp.sort_values("seed")["run_id"].iloc[0]
-            path = single_run_figure(store, rid, fig_dir)
-            lines.append(f"![{scenario} {solver}](figures/{path.name})\n")
-        text += "\n" + "\n".join(lines)
+        text += "\n" + _figures(store, Path(results_dir) / "figures")
     prov = None
     if store.run_ids():
         prov = store.meta(store.run_ids()[0]).get("provenance")

@@ -59,9 +59,7 @@ class CanalFormulation:
     def build(self, scenario: str) -> Problem:
         model = self.model(scenario)
         net = self.network
-        nrd = model.n_r * model.d
         travel = tuple(tuple(range(j * model.d, (j + 1) * model.d)) for j in range(model.n_r))
-        del nrd
         return Problem(
             formulation=self.name,
             scenario=scenario,
@@ -77,5 +75,6 @@ class CanalFormulation:
             sampling_time=self.settings.dt,
             duration=self.settings.duration,
             info={"network": net.name, "settings": self.settings.as_dict(),
-                  "pool_positions": net.positions.tolist()},
+                  "pool_positions": net.positions.tolist(),
+                  "gate_links": net.links(), "dimension": net.dimension},
         )

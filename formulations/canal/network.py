@@ -277,6 +277,11 @@ class Network:
         """State matrix ``A_p`` of (4.4): zero, pools are pure integrators."""
         return np.zeros((self.n_pools, self.n_pools))
 
+    def links(self) -> list[tuple[int, int]]:
+        """Each gate as ``(from pool index, to pool index)``, ``-1`` for outside."""
+        index = {n: i for i, n in enumerate(self.pool_names)}
+        return [(index.get(g.from_, -1), index.get(g.to, -1)) for g in self.spec.gates]
+
     @property
     def flow_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo = np.array([g.flow_min for g in self.spec.gates], dtype=float)
