@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mpcbench.optimality import plan_quality, relative_gap
 from mpcbench.problem import Problem
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
@@ -50,6 +51,8 @@ def run_closed_loop(
     seed: int,
     steps: int | None = None,
     progress: Callable[[int], None] | None = None,
+    reference: Solver | None = None,
+    reference_every: int = 0,
 ) -> pd.DataFrame:
     """Run ``problem`` in closed loop with ``solver`` for ``steps`` control steps.
 
@@ -62,6 +65,11 @@ def run_closed_loop(
         Defaults to ``problem.steps`` (duration / sampling time).
     progress
         Called with the number of steps done, e.g. to advance a progress bar.
+    reference, reference_every
+        Optimality along the closed loop: every ``reference_every``-th step the same
+        OCP from the same state is also solved by ``reference`` (untimed, not
+        applied), and the backend's plan is measured against it on the common NLP
+        (columns ``opt_cost_gap``, ``opt_violation``, ``opt_kkt_*``, ``ref_status``).
     """
     ocp = problem.ocp
     dt = problem.sampling_time
@@ -112,6 +120,8 @@ def run_closed_loop(
         for key, val in sol.extras.items():
             if isinstance(val, (int, float, np.floating)):
                 row[f"extra_{key}"] = float(val)
+        if reference is not None and reference_every and k % reference_every == 0:
+            row.update(_optimality(transcription, reference, sol, x, p))
         rows.append(row)
         plant.step(u, dt, rng)
         x = estimator.update(u, plant, dt)
@@ -123,5 +133,23 @@ def run_closed_loop(
             break
     trace = pd.DataFrame(rows)
     trace["status"] = trace["status"].astype("string")
+    if "ref_status" in trace:
+        trace["ref_status"] = trace["ref_status"].astype("string")
     return trace
+
+
+def _optimality(transcription: Transcription, reference: Solver, sol: Solution,
+                x: np.ndarray, p: np.ndarray) -> dict[str, float | str]:
+    """The plan's quality on the common NLP and its gap to the reference's optimum."""
+    reference.reset()  # its own multipliers are from steps ago: start from the plan alone
+    ref = reference.solve(x, p, sol if sol.ok else None)
+    mine = plan_quality(transcription, sol, x, p)
+    out: dict[str, float | str] = {"ref_status": ref.status.value}
+    out.update(mine.as_dict("opt_"))
+    if ref.ok:
+        best = plan_quality(transcription, ref, x, p).cost
+        out["opt_cost_gap"] = relative_gap(mine.cost, best)
+    else:
+        out["opt_cost_gap"] = float("nan")
+    return out
 

@@ -57,6 +57,14 @@ def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, .
     out["success_rate"] = float(1.0 - trace["fallback"].mean())
     out["steps"] = int(len(trace))
     out["closed_loop_cost"] = float(trace["stage_cost"].sum())
+    if "opt_cost_gap" in trace:  # optimality along the closed loop (reference checks)
+        checked = trace.dropna(subset=["opt_cost"])
+        out["opt_checks"] = int(len(checked))
+        out["opt_cost_gap_p50"] = float(np.nanmedian(checked["opt_cost_gap"]))
+        out["opt_cost_gap_max"] = float(np.nanmax(checked["opt_cost_gap"]))
+        out["opt_violation_max"] = float(checked["opt_violation"].max())
+        kkt = checked[["opt_kkt_stationarity", "opt_kkt_complementarity"]].max(axis=1)
+        out["opt_kkt_p50"] = float(kkt.median())
     return out
 
 

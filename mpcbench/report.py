@@ -107,6 +107,14 @@ def solver_table(summary: pd.DataFrame) -> pd.DataFrame:
         robot_travel=("robot_travel", "mean"),
         closed_loop_cost=("closed_loop_cost", "mean"),
     ).reset_index()
+    if "opt_cost_gap_p50" in summary:
+        opt = summary.groupby(["solver_label", "scenario"], sort=False).agg(
+            cost_gap_p50=("opt_cost_gap_p50", "median"),
+            cost_gap_max=("opt_cost_gap_max", "max"),
+            kkt_p50=("opt_kkt_p50", "median"),
+            violation_max=("opt_violation_max", "max"),
+        ).reset_index(drop=True)
+        agg = pd.concat([agg, opt], axis=1)
     return agg.rename(columns={"solver_label": "solver"})
 
 

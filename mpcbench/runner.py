@@ -54,8 +54,12 @@ def _prepared(run: RunSpec):
         solver = registry.solver(run.solver)
         solver.setup(transcription, dict(run.solver_options))
         problem.info["setup_time"] = time.perf_counter() - t0
+        reference = None
+        if run.reference_every and run.reference:
+            reference = registry.solver(run.reference[0])
+            reference.setup(transcription, dict(run.reference[1]))
         _WORKER_CACHE.clear()  # keep one prepared problem per worker
-        _WORKER_CACHE[key] = (problem, solver, transcription)
+        _WORKER_CACHE[key] = (problem, solver, transcription, reference)
     return _WORKER_CACHE[key]
 
 
@@ -91,13 +95,14 @@ def execute_run(run: RunSpec, store_root: str,
 
     ``progress`` is called with the simulated seconds of every finished step.
     """
-    problem, solver, transcription = _prepared(run)
+    problem, solver, transcription, reference = _prepared(run)
     steps = problem.steps if run.duration is None else int(round(run.duration /
                                                                  problem.sampling_time))
     t0 = time.perf_counter()
     dt = problem.sampling_time
     trace = run_closed_loop(problem, solver, transcription, seed=run.seed, steps=steps,
-                            progress=None if progress is None else (lambda k: progress(dt)))
+                            progress=None if progress is None else (lambda k: progress(dt)),
+                            reference=reference, reference_every=run.reference_every)
     wall = time.perf_counter() - t0
     metrics = run_metrics(problem.metrics, trace, problem.ocp.state_names,
                           problem.sampling_time)

@@ -9,6 +9,8 @@ options, seeds, duration and where results go::
     seeds = 3                       # a count (0, 1, 2) or an explicit list [4, 7]
     duration = 300.0                # s; default: the formulation's
     output = "results/quick"        # relative to the current directory
+    reference_every = 50            # optimality along the closed loop: every 50th step
+                                    # also solve by a tight reference (default Ipopt)
     executor = "process"            # "serial", "process" (one worker per core) or "dask"
     address = "tcp://host:8786"     # dask scheduler (default: a local cluster)
 
@@ -67,6 +69,10 @@ class StudySpec(BaseModel):
     seeds: int | list[int] = 3
     duration: float | None = Field(None, gt=0)
     output: str | None = None
+    reference_every: int = Field(0, ge=0)
+    reference: SolverSpec = Field(default_factory=lambda: SolverSpec(
+        name="casadi:ipopt", options={"tol": 1e-9, "acceptable_iter": 0,
+                                      "bound_relax_factor": 0.0, "max_iter": 500}))
     executor: Literal["serial", "process", "dask"] = "process"
     workers: int | None = Field(None, ge=1)
     address: str | None = None
@@ -97,10 +103,14 @@ class RunSpec:
     solver_options: dict[str, Any]
     seed: int
     duration: float | None
+    reference_every: int = 0
+    reference: tuple[str, dict[str, Any]] | None = None
 
     @property
     def config(self) -> dict[str, Any]:
-        return {
+        extra = {} if not self.reference_every else {
+            "reference_every": self.reference_every, "reference": list(self.reference or ())}
+        return {**extra,
             "formulation": self.formulation,
             "formulation_options": self.formulation_options,
             "scenario": self.scenario,
@@ -123,7 +133,8 @@ class RunSpec:
         """Runs sharing a (scenario, solver) reuse one built problem and solver."""
         return (json.dumps([self.formulation, self.formulation_options, self.scenario],
                            sort_keys=True, default=str),
-                json.dumps([self.solver, self.solver_options], sort_keys=True, default=str))
+                json.dumps([self.solver, self.solver_options, self.reference_every,
+                            self.reference], sort_keys=True, default=str))
 
 
 def _first_error(exc: ValidationError, source: str) -> str:
@@ -180,5 +191,8 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     solver_options=dict(solver.options),
                     seed=seed,
                     duration=study.duration,
+                    reference_every=study.reference_every,
+                    reference=(study.reference.name, dict(study.reference.options))
+                    if study.reference_every else None,
                 ))
     return runs

@@ -192,15 +192,14 @@ class CasadiNlpSolver:
         w = np.asarray(res["x"]).reshape(-1)
         status = self._status(stats, w)
         X, U = nlp.unpack(w)
-        if status.ok:
-            self._last = {"lam_x": np.asarray(res["lam_x"]).reshape(-1),
-                          "lam_g": np.asarray(res["lam_g"]).reshape(-1)}
-        else:
-            self._last = None
+        mult = {"lam_x": np.asarray(res["lam_x"]).reshape(-1),
+                "lam_g": np.asarray(res["lam_g"]).reshape(-1)}
+        self._last = mult if status.ok else None
         extras = {k: float(v) for k, v in stats.items()
                   if k.startswith("t_wall_") and isinstance(v, float)}
         return Solution(X=X, U=U, status=status, iterations=int(stats.get("iter_count", 0)),
-                        solve_time=elapsed, cost=float(res["f"]), extras=extras)
+                        solve_time=elapsed, cost=float(res["f"]), multipliers=mult,
+                        extras=extras)
 
     def _status(self, stats: dict[str, Any], w: np.ndarray) -> Status:
         if not np.all(np.isfinite(w)):
