@@ -10,9 +10,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from mpcbench import registry
 from mpcbench.errors import MpcbenchError
-from mpcbench.report import tables_markdown, write_report
+from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
 from mpcbench.study import builtin_study, expand, load_study
@@ -37,6 +39,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(tables_markdown(store))
     del report
     print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    return 0
+
+
+def _cmd_openloop(args: argparse.Namespace) -> int:
+    from mpcbench import openloop
+
+    study = load_study(args.study) if args.study else builtin_study("quick")
+    spec = study.open_loop
+    if args.instances:
+        spec = spec.model_copy(update={"instances": args.instances})
+    preset = openloop.PRESETS[args.preset or spec.preset]
+    output = Path(args.output or f"{study.output or 'results/' + study.name}-openloop")
+    output.mkdir(parents=True, exist_ok=True)
+    solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers]
+    for name, _, _ in solvers:
+        registry.solver(name)
+    form = registry.formulation(study.formulation, **study.formulation_options)
+    print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
+    test_set = openloop.sample_instances(form, study.scenarios, spec.instances, spec.every,
+                                         spec.seed)
+    total = 2 * len(solvers) * sum(len(v[2]) for v in test_set.values())
+    with tqdm(total=total, desc="open-loop solves", disable=args.quiet) as bar:
+        df = openloop.benchmark(test_set, solvers, preset, progress=bar.update)
+    df.to_parquet(output / "openloop.parquet")
+    table = openloop.scores(df, preset)
+    text = (f"# Open-loop benchmark: {study.name}, preset {preset.name}\n\n"
+            f"Success = mpcbench's KKT check (stationarity ≤ {preset.stationarity:g}, "
+            f"primal ≤ {preset.primal:g}, complementarity ≤ {preset.complementarity:g}); "
+            f"failures charged {preset.time_limit:g} s; runtime = shifted geometric mean "
+            f"(shift {openloop.SHIFT * 1e3:g} ms) relative to the best.\n\n"
+            + _markdown(table) + "\n")
+    (output / "openloop.md").write_text(text)
+    print(text)
     return 0
 
 
@@ -93,6 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine")
     lst.set_defaults(func=_cmd_list)
+    ol = sub.add_parser("openloop", help="open-loop benchmark of the study's solvers")
+    ol.add_argument("study", nargs="?", help="study TOML file (default: the quick study)")
+    ol.add_argument("--preset", choices=["default", "high_accuracy", "low_accuracy"])
+    ol.add_argument("--instances", type=_positive_int, help="instances per scenario")
+    ol.add_argument("--output", "-o", help="output folder")
+    ol.add_argument("--quiet", "-q", action="store_true")
+    ol.set_defaults(func=_cmd_openloop)
     rep = sub.add_parser("report", help="write report.md and figures for a results folder")
     rep.add_argument("results", help="results folder")
     rep.add_argument("--no-figures", action="store_true")

@@ -57,6 +57,16 @@ class SolverSpec(BaseModel):
         return self.label or self.name
 
 
+class OpenLoopSpec(BaseModel):
+    """Open-loop benchmark settings (``mpcbench openloop``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    instances: int = Field(10, ge=1)  # per scenario
+    every: int = Field(10, ge=1)  # closed-loop steps between sampled states
+    preset: Literal["default", "high_accuracy", "low_accuracy"] = "default"
+    seed: int = Field(0, ge=0)
+
+
 class StudySpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1)
@@ -69,6 +79,7 @@ class StudySpec(BaseModel):
     seeds: int | list[int] = 3
     duration: float | None = Field(None, gt=0)
     output: str | None = None
+    open_loop: OpenLoopSpec = Field(default_factory=OpenLoopSpec)
     reference_every: int = Field(0, ge=0)
     reference: SolverSpec = Field(default_factory=lambda: SolverSpec(
         name="casadi:ipopt", options={"tol": 1e-9, "acceptable_iter": 0,
