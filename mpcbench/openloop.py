@@ -54,14 +54,16 @@ class Preset:
 
 PRESETS = {
     "default": Preset("default", 1e-4, 1e-6, 1e-4, 1.0,
-                      {"casadi:ipopt": {"tol": 1e-6, "constr_viol_tol": 1e-8, "acceptable_iter": 0},
+                      {"casadi:ipopt": {"tol": 1e-6, "constr_viol_tol": 1e-8,
+                                        "acceptable_iter": 0},
                        "sqp": {"tol": 1e-6}}),
     "high_accuracy": Preset("high_accuracy", 1e-7, 1e-9, 1e-7, 5.0,
                             {"casadi:ipopt": {"tol": 1e-10, "acceptable_iter": 0,
                                         "constr_viol_tol": 1e-11, "bound_relax_factor": 0.0},
                              "sqp": {"tol": 1e-10}}),
     "low_accuracy": Preset("low_accuracy", 1e-2, 1e-4, 1e-2, 1.0,
-                           {"casadi:ipopt": {"tol": 1e-3}, "casadi:fatrop": {"tol": 1e-3}, "sqp": {"tol": 1e-3}}),
+                           {"casadi:ipopt": {"tol": 1e-3}, "casadi:fatrop": {"tol": 1e-3},
+                            "sqp": {"tol": 1e-3}}),
 }
 
 

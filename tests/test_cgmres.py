@@ -16,12 +16,15 @@ import pytest
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
+from mpcbench.metrics import pools_visited
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
 from solvers.casadi_nlp import CasadiNlpSolver
 from solvers.cgmres import CgmresSolver
 from solvers.cgmres.gmres import fdgmres
 from solvers.cgmres.problem import augmented_ocp, margin_barrier, margin_barrier_np
+from solvers.cgmres.residual import HorizonResidual, stage_functions
+from solvers.cgmres.riccati import RiccatiPreconditioner, riccati_functions
 
 N_TEST = 10
 
@@ -96,6 +99,35 @@ def test_fdgmres_solves_small_system_exactly():
     # zero right-hand side from the exact solution: no NaN, zero correction
     sol0, r0 = fun(A @ x0, x0)
     np.testing.assert_allclose(np.asarray(sol0).ravel(), x0, atol=1e-12)
+
+
+def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
+    """``M`` from the Riccati recursion equals ``(∂F/∂U)^{-1}`` (F differenced centrally)."""
+    s = _solver(nlp, "single")
+    rng = np.random.default_rng(3)
+    U, V, M = _random_unknowns(s, rng)
+    M = np.abs(M) + 0.05  # μ > 0: the branch of the optimum
+    x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
+    Ub = np.vstack([U.T, V.T, M.T])
+    n = Ub.size
+
+    def F(z):
+        return np.asarray(s.rollout_fn(z.reshape(s.nb, s.N, order="F"), x0, [],
+                                       s.ocp.dt)[0]).reshape(-1, order="F")
+
+    z0, eps = Ub.reshape(-1, order="F"), 1e-6
+    J = np.column_stack([(F(z0 + eps * e) - F(z0 - eps * e)) / (2 * eps) for e in np.eye(n)])
+    rf = riccati_functions(s.ocp, s.aug, "euler", 1e-10)
+    pc = RiccatiPreconditioner(rf, s.N, s.nx, s.nu, s.nb)
+    Um, xs, r = ca.MX.sym("U", s.nb, s.N), ca.MX.sym("x", s.nx), ca.MX.sym("r", n)
+    hr = HorizonResidual(stage_functions(s.ocp, s.aug), s.N, s.nx, s.nu)
+    zero = ca.MX.zeros(s.nx, s.N)
+    _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), s.ocp.dt)
+    pc.factorise(ca.horzcat(xs, Xn[:, : s.N - 1]), Um, Lam, Xn[:, s.N - 1], ca.MX(0, 1),
+                 s.ocp.dt)
+    apply = ca.Function("apply", [Um, xs, r], [pc.apply(r)])
+    Mmat = np.column_stack([np.asarray(apply(Ub, x0, e)).ravel() for e in np.eye(n)])
+    np.testing.assert_allclose(Mmat @ J, np.eye(n), atol=1e-5)
 
 
 @pytest.mark.parametrize("robot_x", [1.25, -9.8])  # -9.8: inside the barrier margin
@@ -192,7 +224,7 @@ DUMMY_BIAS_BOUND = 2e-2  # measured 9.2e-3 (robot velocity, whose quartic cost i
 @pytest.mark.parametrize("variant", ["single", "multiple"])
 def test_frozen_state_continuation_reaches_ipopt_optimum(nlp, ipopt_reference, variant):
     x0, ref = ipopt_reference
-    s = _solver(nlp, variant, mode="corrector")
+    s = _solver(nlp, variant, mode="corrector", shift=False, newton_iter=1, reinit_tol=None)
     x_other = x0.copy()  # initialise (Ipopt) at another state, then track x0
     x_other[0] += 0.3
     x_other[1:8] += 0.02
@@ -249,12 +281,21 @@ def test_entry_point_and_option_errors(nlp):
         CgmresSolver("triple")
 
 
+#: issue 4's closed-loop goal: median ‖F‖ over a 2000 s run (measured 1.5e-9 on seed 0)
+F_MEDIAN_GOAL = 1e-4
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", ["single", "multiple"])
 def test_long_closed_loop_1S(variant):
+    """2000 s on 1D ``1S`` (N = 30): finite, median ‖F‖ at the goal, every pool visited."""
     problem = registry.formulation("canal", network="1d").build("1S")
     nlp = Transcription(problem.ocp)
-    s = _solver(nlp, variant, mode="corrector")
+    s = _solver(nlp, variant)
     trace = run_closed_loop(problem, s, nlp, seed=0)
     F = trace["extra_F_norm"].to_numpy()
-    assert np.all(np.isfinite(F)) and np.median(F) <= 1e-2
+    assert len(trace) == problem.steps and np.all(np.isfinite(F))
+    assert np.median(F) <= F_MEDIAN_GOAL
+    assert trace["fallback"].sum() <= 0.01 * len(trace)
+    points = np.asarray(problem.info["pool_positions"], dtype=float)
+    assert all(pools_visited(problem.metrics, trace, problem.ocp.state_names, points, 1.0))

@@ -2,8 +2,8 @@
 
 Modules: :mod:`.problem` (dummy inputs, state barrier), :mod:`.residual` (the
 optimality residual F over the horizon), :mod:`.gmres` (unrolled matrix-free
-GMRES), :mod:`.update` (the compiled continuation update), :mod:`.solver` (the
-backend class).
+GMRES), :mod:`.riccati` (the exact Newton-matrix preconditioner), :mod:`.update`
+(the compiled continuation update), :mod:`.solver` (the backend class).
 """
 
 from solvers.cgmres.solver import CgmresOptions, CgmresSolver

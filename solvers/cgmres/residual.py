@@ -57,6 +57,24 @@ def step_expr(ocp: OCP, x: ca.SX, u: ca.SX, dtau: ca.SX, integrator: str) -> ca.
     return x + dtau / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def hamiltonian(ocp: OCP, aug: Augmentation, x: ca.SX, ub: ca.SX, lam: ca.SX, dtau: ca.SX,
+                integrator: str) -> tuple[ca.SX, ca.SX]:
+    """``(H_k, F_Δτ(x_k, u_k))``: the discrete Hamiltonian of the module docstring.
+
+    ``ub = [u; v; μ]`` holds inputs, dummies and dummy multipliers, ``lam`` is
+    ``λ_{k+1}``.
+    """
+    nu, nd = ocp.nu, aug.n_dummy
+    u, v, mu = ub[:nu], ub[nu:nu + nd], ub[nu + nd:]
+    lfun = ca.Function("l", [ocp.x, ocp.u, ocp.p], [ocp.l])
+    bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
+    x_next = step_expr(ocp, x, u, dtau, integrator)
+    H = dtau * (lfun(x, u, ocp.p) + bar(x) - aug.r_v * ca.sum1(v)) + ca.dot(lam, x_next)
+    if nd:
+        H += ca.dot(mu, aug.dummy_constraint(ocp, u, v))
+    return H, x_next
+
+
 @dataclass
 class StageFunctions:
     """SX stage functions of the C/GMRES conditions (inputs use ``p`` and ``Δτ`` last)."""
@@ -85,10 +103,7 @@ def stage_functions(ocp: OCP, aug: Augmentation, integrator: str = "euler") -> S
     u, v, mu = ub[:nu], ub[nu:nu + nd], ub[nu + nd:]
     lfun = ca.Function("l", [ocp.x, ocp.u, ocp.p], [ocp.l])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
-    x_next = step_expr(ocp, x, u, dtau, integrator)
-    H = dtau * (lfun(x, u, p) + bar(x) - aug.r_v * ca.sum1(v)) + ca.dot(lam, x_next)
-    if nd:
-        H += ca.dot(mu, aug.dummy_constraint(ocp, u, v))
+    H, x_next = hamiltonian(ocp, aug, x, ub, lam, dtau, integrator)
     Hx, Hub = ca.gradient(H, x), ca.gradient(H, ub)
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     lamN = ca.gradient(phi(x, p) + dtau * bar(x), x)

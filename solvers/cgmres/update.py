@@ -5,7 +5,9 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 
 1. ``F = F(U, x, t)`` — the optimality residual of the plan applied now;
 2. ``ẋ = f(x, u_0)`` and ``F_xt = F(U, x + hẋ, t + h)``;
-3. ``b = -ζ F - (F_xt - F)/h``; ``A v = (F(U + h v, x + hẋ, t + h) - F_xt)/h``;
+3. ``b = -ζ F - (F_xt - F)/h``; ``A v = |v| (F(U + h v/|v|, x + hẋ, t + h) - F_xt)/h``
+   (the step normalised, so that a large preconditioned direction keeps the
+   difference in its linear range);
 4. ``k`` GMRES iterations for ``A U̇ = b`` from the previous ``U̇``;
 5. ``U ← U + Δt U̇`` (and ``X, Λ`` along their condensed directions).
 
@@ -20,6 +22,7 @@ import casadi as ca
 
 from solvers.cgmres.gmres import fdgmres
 from solvers.cgmres.residual import HorizonResidual
+from solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner
 
 UPDATE_INPUTS = ["U", "X", "Lam", "x", "p", "Udot0", "dtau", "dtau_h", "h", "zeta", "Dt",
                  "xdot_on"]
@@ -28,7 +31,8 @@ UPDATE_OUTPUTS = ["U_next", "Udot", "X_next", "Lam_next", "X_plan", "Lam_plan", 
 
 
 def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
-                 name: str, precondition: bool = True) -> ca.Function:
+                 name: str, precondition: str = "riccati",
+                 riccati: RiccatiFunctions | None = None) -> ca.Function:
     """The update function; inputs :data:`UPDATE_INPUTS`, outputs :data:`UPDATE_OUTPUTS`.
 
     Parameters
@@ -45,9 +49,16 @@ def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
         Multiple shooting (``X``, ``Λ`` are unknowns) or single shooting (they are
         ignored on input and returned as the rollout / costates of ``U``).
     precondition
-        Right-precondition GMRES with the stage-wise block inverse of ``∂²H/∂ū²``
-        (:func:`.residual.stage_functions`); products stay one ``F`` evaluation each.
+        Right preconditioner of GMRES: ``"riccati"`` the exact inverse of the Newton
+        matrix at the current iterate, factorised once per update
+        (:mod:`.riccati`, needs ``riccati``); ``"block"`` the stage-wise block
+        inverse of ``∂²H/∂ū²`` (:func:`.residual.stage_functions`); ``"none"``.
+        Products stay one ``F`` evaluation each.
+    riccati
+        Stage functions of the Riccati preconditioner.
     """
+    if precondition == "riccati" and riccati is None:
+        raise ValueError("precondition='riccati' needs the Riccati stage functions")
     N, nx, nu = hr.N, hr.nx, hr.nu
     U = ca.MX.sym("U", nb, N)
     X = ca.MX.sym("X", nx, N)
@@ -75,11 +86,20 @@ def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
     side: list[tuple[ca.MX, ca.MX]] = []
 
     def apply_a(v: ca.MX) -> ca.MX:
-        Fv, Xv, Lv = hr.condensed(U + h * ca.reshape(v, nb, N), xh, cE, cR, p, dtau_h)
-        side.append((Xv, Lv))
-        return ca.reshape((Fv - Fxt) / h, n, 1)
+        # the difference step is h in norm whatever |v| (a preconditioned direction
+        # can be large): A v ≈ |v| (F(U + h v/|v|) - F_xt) / h
+        nv = ca.norm_2(v)
+        scale = ca.if_else(nv > 1e-300, nv, 1)
+        Fv, Xv, Lv = hr.condensed(U + (h / scale) * ca.reshape(v, nb, N), xh, cE, cR, p,
+                                  dtau_h)
+        side.append((Xxt + scale * (Xv - Xxt), Lxt + scale * (Lv - Lxt)))
+        return ca.reshape(scale * (Fv - Fxt) / h, n, 1)
 
-    if precondition:
+    if precondition == "riccati":
+        pc = RiccatiPreconditioner(riccati, N, nx, nu, nb)
+        pc.factorise(ca.horzcat(x, Xb[:, : N - 1]), U, Lb, Xb[:, N - 1], p, dtau)
+        precond = pc.apply
+    elif precondition == "block":
         Xs = ca.horzcat(x, Xb[:, : N - 1])
         A_diag = hr.sf.hess_diag.map(N)(Xs, U, Lb, p, dtau)
         prec_map = hr.sf.precond.map(N)

@@ -9,7 +9,7 @@ from mpcbench.errors import ConfigError
 
 _CHOICES = {
     "hessian": ("exact", "gauss-newton"),
-    "convexify": ("clip", "mirror"),
+    "convexify": ("riccati", "clip", "mirror"),
     "globalization": ("merit", "none"),
 }
 
@@ -68,8 +68,13 @@ class SqpOptions:
     acceptable_tol: float = 1e-4
     max_iter: int = 50
     hessian: str = "exact"
-    convexify: str = "clip"
+    convexify: str = "riccati"
     regularization: float = 1e-8
+    regularization_min: float = 1e-14
+    adaptive_regularization: bool = True
+    active_curvature: float = 1.0
+    active_multiplier: float = 1e-6
+    active_distance: float = 1e-6
     globalization: str = "merit"
     armijo: float = 1e-4
     backtrack: float = 0.5
@@ -99,7 +104,8 @@ class SqpOptions:
         out: dict[str, Any] = {}
         try:
             for name, val in options.items():
-                if name in ("tol", "acceptable_tol", "regularization", "armijo", "backtrack",
+                if name in ("tol", "acceptable_tol", "regularization", "regularization_min", "armijo",
+                            "active_curvature", "active_multiplier", "active_distance", "backtrack",
                             "min_step", "penalty_margin"):
                     out[name] = float(val)
                 elif name == "max_iter":
@@ -112,7 +118,8 @@ class SqpOptions:
                     if not isinstance(val, dict):
                         raise ValueError("a table of QP solver settings")
                     out[name] = dict(val)
-                elif name in ("fast_path", "warm_start", "rti_initial_sqp", "report_kkt"):
+                elif name in ("fast_path", "warm_start", "rti_initial_sqp", "report_kkt",
+                              "adaptive_regularization"):
                     if not isinstance(val, bool):
                         raise ValueError("true or false")
                     out[name] = val
@@ -126,6 +133,8 @@ class SqpOptions:
             ("tol", opts.tol > 0, "> 0"),
             ("acceptable_tol", opts.acceptable_tol >= opts.tol, ">= tol"),
             ("regularization", opts.regularization > 0, "> 0"),
+            ("regularization_min", 0 < opts.regularization_min <= opts.regularization,
+             "in (0, regularization]"),
             ("armijo", 0 < opts.armijo < 0.5, "in (0, 0.5)"),
             ("backtrack", 0 < opts.backtrack < 1, "in (0, 1)"),
             ("min_step", 0 < opts.min_step < 1, "in (0, 1)"),

@@ -41,6 +41,7 @@ from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
+from solvers.sqp.riccati import RiccatiConvexifier, StructureError
 from solvers.sqp.options import SqpOptions
 from solvers.sqp.qp import (
     ClarabelFastBackend,
@@ -97,8 +98,19 @@ class SqpSolver:
         self.opts = SqpOptions.from_dict(options, self.name)
         self.nlp = nlp = transcription
         self.ev = NlpEvaluator(nlp)
-        self.conv = BlockConvexifier(self.ev.hess_sparsity, self.opts.convexify,
-                                     self.opts.regularization)
+        self.riccati: RiccatiConvexifier | None = None
+        if self.opts.convexify == "riccati":
+            n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
+            try:
+                self.riccati = RiccatiConvexifier(
+                    nlp.N, nlp.nx, nlp.nu, n_path, self.ev.hess_sparsity,
+                    nlp.functions["jac_g"].sparsity_out(0))
+            except StructureError:
+                pass  # not stage-wise: fall back to block-wise clipping
+        self.conv = (self.riccati if self.riccati is not None else
+                     BlockConvexifier(self.ev.hess_sparsity,
+                                      "clip" if self.opts.convexify == "riccati"
+                                      else self.opts.convexify, self.opts.regularization))
         j_idx, j_ptr, _ = self.ev.jac_pattern
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
@@ -139,13 +151,51 @@ class SqpSolver:
         return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_matrix(lin.jac_nz), lam_g,
                                lam_w, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
 
+    def _active(self, w: np.ndarray, lam_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Variables predicted at a bound (multiplier of the right sign, at the bound)."""
+        nlp, o = self.nlp, self.opts
+        up = (lam_w > o.active_multiplier) & (nlp.ubw - w <= o.active_distance)
+        lo = (lam_w < -o.active_multiplier) & (w - nlp.lbw <= o.active_distance)
+        idx = np.flatnonzero(up | lo)
+        dbar = np.where(up[idx], nlp.ubw[idx], nlp.lbw[idx]) - w[idx]
+        return idx, dbar
+
     def _qp(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
-            lam_g: np.ndarray) -> QpData:
-        nlp = self.nlp
-        lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
-        Px = self.conv.convexify(self.ev.hessian_nz(w, par, 1.0, lam))
-        return QpData(Px=Px, q=lin.grad_f, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
+            lam_g: np.ndarray, delta: float | None = None,
+            lam_w: np.ndarray | None = None) -> QpData:
+        nlp, o = self.nlp, self.opts
+        lam = lam_g if o.hessian == "exact" else np.zeros_like(lam_g)
+        hess = self.ev.hessian_nz(w, par, 1.0, lam)
+        q = lin.grad_f
+        self._act = None
+        if self.riccati is not None:
+            delta = o.regularization if delta is None else delta
+            act = dbar = None
+            if o.active_curvature > 0 and lam_w is not None:
+                act, dbar = self._active(w, lam_w)
+                self._act = (act, dbar)
+            Px, dq = self.riccati.transform(hess, lin.jac_nz, -lin.g[self.riccati.dyn_rows],
+                                            delta, act, dbar, o.active_curvature)
+            q = q + dq
+        else:
+            Px = self.conv.convexify(hess)
+        return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
                       ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
+
+    def _recover(self, res) -> None:
+        """Multipliers of the original QP (the Riccati convexification shifts them)."""
+        if self.riccati is not None and res.status.usable:
+            res.lam_g = self.riccati.recover(res.lam_g, res.d)
+            if self._act is not None:
+                res.lam_w = self.riccati.recover_bounds(res.lam_w, res.d, *self._act,
+                                                        self.opts.active_curvature)
+
+    def _delta(self, kkt: KktResidual) -> float:
+        """Eigenvalue floor: vanishes with the KKT residual (option ``adaptive_regularization``)."""
+        o = self.opts
+        if not o.adaptive_regularization:
+            return o.regularization
+        return max(o.regularization_min, min(o.regularization, kkt.max))
 
     def _violation(self, g: np.ndarray) -> float:
         nlp = self.nlp
@@ -233,10 +283,11 @@ class SqpSolver:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
                 break
             tb = time.perf_counter()
-            qp = self._qp(w, par, lin, lam_g)
+            qp = self._qp(w, par, lin, lam_g, self._delta(kkt), lam_w)
             t_hess = time.perf_counter() - tb
             res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
                                         lam_w if o.warm_start else None)
+            self._recover(res)
             timers["t_qp_build"] += t_hess + res.t_build
             timers["t_qp_solve"] += res.t_solve
             qp_iters += res.iterations
@@ -297,7 +348,7 @@ class SqpRtiSolver(SqpSolver):
         except RuntimeError:
             return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, t0, timers, {})
         tb = time.perf_counter()
-        qp = self._qp(w, par, lin, lam_g)
+        qp = self._qp(w, par, lin, lam_g, None, lam_w)
         tc = time.perf_counter()
         timers["t_linearize"] = tb - ta
         timers["t_qp_build"] = tc - tb
@@ -309,6 +360,7 @@ class SqpRtiSolver(SqpSolver):
         qp.ug[: nlp.nx] += delta0
         res = self.qp_backend.solve(qp, None, lam_g if o.warm_start else None,
                                     lam_w if o.warm_start else None)
+        self._recover(res)
         td = time.perf_counter()
         timers["t_qp_build"] += res.t_build
         timers["t_qp_solve"] = res.t_solve
