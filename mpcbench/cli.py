@@ -70,6 +70,10 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
             f"failures charged {preset.time_limit:g} s; runtime = shifted geometric mean "
             f"(shift {openloop.SHIFT * 1e3:g} ms) relative to the best.\n\n"
             + _markdown(table) + "\n")
+    from mpcbench.figures import performance_profile_figure
+
+    fig = performance_profile_figure(df, output, preset.time_limit)
+    text += f"\n![performance profile]({fig.name})\n"
     (output / "openloop.md").write_text(text)
     print(text)
     return 0

@@ -176,3 +176,33 @@ def solve_time_figure(summary_traces: dict[str, np.ndarray], out_dir: Path) -> P
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
+
+
+def performance_profile_figure(df, out_dir: Path, time_limit: float) -> Path:
+    """Dolan–Moré performance profile of an open-loop benchmark.
+
+    For each backend, the share of instances it solves (by mpcbench's own check)
+    within ``τ`` times the fastest backend's time on that instance; failures never.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, (start, g) in zip(axes, df.groupby("start", sort=False), strict=False):
+        t = g.assign(t=np.where(g["success"], g["solve_time"], np.inf))
+        key = ["scenario", "step"]
+        best = t.groupby(key)["t"].transform("min")
+        t = t.assign(ratio=t["t"] / best)
+        taus = np.logspace(0, 3, 200)
+        for solver, h in t.groupby("solver", sort=False):
+            r = h["ratio"].to_numpy()
+            ax.step(taus, [(r <= tau).mean() for tau in taus], where="post", label=solver)
+        ax.set_xscale("log")
+        ax.set_title(f"{start} start")
+        ax.set_xlabel("τ (time / fastest time on the instance)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of instances solved")
+    axes[-1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"performance profile (failures and > {time_limit:g} s never count)")
+    fig.tight_layout()
+    out = out_dir / "performance_profile.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
