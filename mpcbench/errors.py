@@ -28,3 +28,21 @@ class UnknownPluginError(MpcbenchError, KeyError):
 
 class SolverUnavailableError(MpcbenchError, RuntimeError):
     """A solver backend exists but cannot run on this machine (missing package)."""
+
+
+def validation_message(exc, source: str, fields: list[str] | None = None) -> str:
+    """One line from a pydantic ``ValidationError``: where, the first problem, how many.
+
+    ``fields`` lists the allowed top-level fields, named when an unknown one is given.
+    Control characters in field names are escaped so the message stays on one line.
+    """
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    loc = loc.encode("unicode_escape").decode("ascii")
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown field"
+        if fields and len(err["loc"]) == 1:
+            msg += f"; allowed fields: {', '.join(fields)}"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{source}: field '{loc}': {msg}{more}"

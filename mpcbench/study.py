@@ -38,7 +38,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from mpcbench.errors import ConfigError
+from mpcbench.errors import ConfigError, validation_message
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -47,7 +47,7 @@ else:  # pragma: no cover
 
 
 class SolverSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1)
     label: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
@@ -60,7 +60,7 @@ class SolverSpec(BaseModel):
 class OpenLoopSpec(BaseModel):
     """Open-loop benchmark settings (``mpcbench openloop``)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     instances: int = Field(10, ge=1)  # per scenario
     every: int = Field(10, ge=1)  # closed-loop steps between sampled states
     preset: Literal["default", "high_accuracy", "low_accuracy"] = "default"
@@ -68,7 +68,7 @@ class OpenLoopSpec(BaseModel):
 
 
 class StudySpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1)
     description: str = ""
     formulation: str = "canal"
@@ -148,17 +148,6 @@ class RunSpec:
                             self.reference], sort_keys=True, default=str))
 
 
-def _first_error(exc: ValidationError, source: str) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-    msg = err["msg"]
-    if err["type"] == "extra_forbidden":
-        allowed = ", ".join(StudySpec.model_fields)
-        msg = f"unknown field; allowed fields: {allowed}"
-    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-    return f"{source}: field '{loc}': {msg}{more}"
-
-
 def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
     """Validate a study given as a dict; raises :class:`ConfigError` naming the field."""
     if not isinstance(data, dict):
@@ -166,7 +155,7 @@ def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
     try:
         return StudySpec.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_first_error(exc, source)) from None
+        raise ConfigError(validation_message(exc, source, list(StudySpec.model_fields))) from None
 
 
 def load_study(path: str | Path) -> StudySpec:

@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
-from mpcbench.errors import ConfigError
+from mpcbench.errors import ConfigError, validation_message
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -56,7 +56,7 @@ Point = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 class PoolSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str
     position: Point
     area: float = Field(POOL_DEFAULTS["area"], gt=0)
@@ -75,7 +75,7 @@ class PoolSpec(BaseModel):
 
 
 class GateSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False)
     name: str
     from_: str = Field(alias="from")
     to: str
@@ -93,7 +93,7 @@ class GateSpec(BaseModel):
 
 
 class NetworkSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str
     description: str = ""
     dimension: Literal[1, 2]
@@ -115,7 +115,7 @@ class Network:
         try:
             spec = NetworkSpec.model_validate(data)
         except ValidationError as exc:
-            raise ConfigError(_first_error(exc, source)) from None
+            raise ConfigError(validation_message(exc, source)) from None
         net = cls(spec)
         net._validate(source)
         return net
@@ -293,10 +293,3 @@ def preset_names() -> list[str]:
     folder = resources.files("formulations.canal").joinpath("networks")
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
                   if p.name.endswith(".toml"))
-
-
-def _first_error(exc: ValidationError, source: str) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(part) for part in err["loc"]) or "(top level)"
-    extra = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-    return f"{source}: {loc}: {err['msg']}{extra}"
