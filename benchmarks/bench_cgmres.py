@@ -3,11 +3,16 @@
 For 1D ``1S``, each N in ``--N`` and k in ``--k`` and both variants, it times (in
 the same process, medians over ``--reps`` calls) one compiled F evaluation and
 one compiled continuation update at a converged point, and prints the ratio
-``update / ((k + 3) F)`` (issue 4 asks for <= 1.5 at N = 30, k = 10).
+``update / ((k + 3) F)`` (issue 4 asks for <= 1.5 at N = 30, k = 10). The update
+includes the Riccati factorisation of the preconditioner (``--precondition``) and
+``k + 1`` applications of it. ``solve()`` is one whole backend call in the
+default corrector mode at a converged point (shift, one or more Newton–GMRES
+updates, Python overhead).
 
 Usage::
 
     python benchmarks/bench_cgmres.py [--N 20 30 50] [--k 5 10 20] [--reps 300]
+                                      [--precondition riccati]
 """
 
 from __future__ import annotations
@@ -31,11 +36,12 @@ def _median_time(fun, reps: int) -> float:
     return float(np.median(times))
 
 
-def bench(N: int, k: int, variant: str, reps: int) -> dict[str, float]:
+def bench(N: int, k: int, variant: str, reps: int,
+          precondition: str = "riccati") -> dict[str, float]:
     problem = registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
     nlp = Transcription(problem.ocp)
     s = CgmresSolver(variant)
-    s.setup(nlp, {"k": k})
+    s.setup(nlp, {"k": k, "precondition": precondition})
     x0 = np.asarray(problem.estimator.reset(problem.plant), dtype=float)
     s.solve(x0, None, None)  # initialise (Ipopt + Newton-GMRES)
     st = s._state
@@ -64,13 +70,14 @@ def main() -> None:
     ap.add_argument("--k", type=int, nargs="+", default=[5, 10, 20])
     ap.add_argument("--variants", nargs="+", default=["single", "multiple"])
     ap.add_argument("--reps", type=int, default=300)
+    ap.add_argument("--precondition", default="riccati", choices=["riccati", "block", "none"])
     args = ap.parse_args()
     print("| variant | N | k | F eval (µs) | update (µs) | update/((k+3)F) | solve() (µs) |")
     print("|---|---|---|---|---|---|---|")
     for variant in args.variants:
         for N in args.N:
             for k in args.k:
-                r = bench(N, k, variant, args.reps)
+                r = bench(N, k, variant, args.reps, args.precondition)
                 print(f"| {variant} | {N} | {k} | {r['F_us']:.1f} | {r['update_us']:.1f} | "
                       f"{r['ratio']:.2f} | {r['solve_us']:.1f} |", flush=True)
 

@@ -265,6 +265,20 @@ def test_divergence_is_a_status_not_an_exception(problem, nlp):
     assert bad.status == Status.INVALID_INPUT
 
 
+def test_stalled_corrector_is_re_solved_by_ipopt(problem, nlp):
+    """A corrector that cannot reach ``reinit_tol`` hands over to Ipopt and gets back a plan
+    whose ``‖F‖`` is lower than the Newton one's."""
+    s = _solver(nlp, "single", newton_iter=1, reinit_tol=1e-14)
+    x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
+    s.solve(x0, None, None)
+    x1 = x0.copy()
+    x1[1:8] += 0.05  # a jump of every level: one Newton step does not converge
+    sol = s.solve(x1, None, None)
+    assert sol.ok and sol.extras["reinit"] == 1.0
+    assert sol.extras["F_norm"] < sol.extras["F_norm_newton"]
+    assert sol.extras["F_norm"] < 1e-6
+
+
 def test_entry_point_and_option_errors(nlp):
     for variant in ("single", "multiple"):
         assert registry.solver(f"cgmres:{variant}").name == f"cgmres:{variant}"
@@ -275,6 +289,10 @@ def test_entry_point_and_option_errors(nlp):
         s.setup(nlp, {"zetta": 1})
     with pytest.raises(ConfigError, match="'k'"):
         s.setup(nlp, {"k": 2.5})
+    with pytest.raises(ConfigError, match="precondition"):
+        s.setup(nlp, {"precondition": "ilu"})
+    with pytest.raises(ConfigError, match="newton_iter"):
+        s.setup(nlp, {"newton_iter": 0})
     with pytest.raises(ConfigError, match="mode"):
         s.setup(nlp, {"mode": "fast"})
     with pytest.raises(ConfigError, match="variant"):

@@ -29,8 +29,9 @@ def test_1s_robot_patrols_every_pool_in_2000_s():
     m = run_metrics(problem.metrics, trace, problem.ocp.state_names, problem.sampling_time)
     span = np.ptp(form.network.positions[:, 0])
     assert m["robot_travel"] > 2 * span
+    # a visit: within R of the pool, where the reset potential (4.15) is at least 1/2
     seen = pools_visited(problem.metrics, trace, problem.ocp.state_names,
-                         form.network.measurement_points, radius=0.5)
+                         form.network.measurement_points, radius=form.settings.R)
     assert all(seen), seen
     assert m["success_rate"] >= 0.99
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import pandas as pd
 import pytest
 
 from mpcbench import registry
@@ -162,6 +163,59 @@ def test_definite_blocks_are_left_exact(small):
     P = conv.full(conv.convexify(shifted)).toarray()
     np.testing.assert_allclose(P, H, atol=1e-14)
     assert conv.n_modified == 0
+
+
+def test_riccati_convexification_keeps_the_qp_solution(small):
+    """Dense KKT solves of the original (indefinite) QP and of the convexified one.
+
+    With bounds fixed at ``d̄`` on the active set (equality rows) and no ``R̃``
+    modified, both QPs must have the same step, and the recovered multipliers
+    must be the original QP's (closed form of :mod:`solvers.sqp.riccati`).
+    """
+    _, tr, _, refs = small
+    ref = refs[1]
+    s = SqpSolver("osqp")
+    s.setup(tr, {"active_curvature": 10.0})
+    rng = np.random.default_rng(4)
+    w, par = ref["w"], ref["par"]
+    lam_g = ref["lam_g"] * (1 + 0.1 * rng.standard_normal(tr.ng))
+    lin = s.ev.linearize(w, par)
+    act, _ = s._active(w, ref["lam_x"])
+    assert act.size > 0  # gate flows at zero
+    dbar = 1e-2 * rng.standard_normal(act.size)
+    R = s.riccati
+    hess = s.ev.hessian_nz(w, par, 1.0, lam_g)
+    Px, dq = R.transform(hess, lin.jac_nz, -lin.g[R.dyn_rows], 1e-14, act, dbar, 10.0)
+    assert R.n_modified_last == 0
+    H = lower_to_dense(s.ev.hess_sparsity, hess)
+    assert np.linalg.eigvalsh(H).min() < -1e-8  # the exact Hessian is indefinite
+    Pt = _dense_upper(R, Px)
+    assert np.linalg.eigvalsh(Pt).min() > -1e-10
+    J = s.ev.jac_matrix(lin.jac_nz).toarray()
+    E = np.eye(tr.n_w)[act]
+    n, m, a = tr.n_w, tr.ng, act.size
+
+    def kkt_solve(Hm, q):
+        K = np.block([[Hm, J.T, E.T], [J, np.zeros((m, m + a))],
+                      [E, np.zeros((a, m + a))]])
+        sol = np.linalg.solve(K, np.concatenate([-q, -lin.g, dbar]))
+        return sol[:n], sol[n : n + m], sol[n + m :]
+
+    d, lam, mu = kkt_solve(H, lin.grad_f)
+    dt, lamt, mut = kkt_solve(Pt, lin.grad_f + dq)
+    np.testing.assert_allclose(dt, d, atol=1e-8 * max(1.0, np.abs(d).max()))
+    np.testing.assert_allclose(R.recover(lamt, dt), lam, atol=1e-8)
+    lam_w = np.zeros(n)
+    lam_w[act] = mut
+    np.testing.assert_allclose(R.recover_bounds(lam_w, dt, act, dbar, 10.0)[act], mu,
+                               atol=1e-8)
+
+
+def _dense_upper(R, Px):
+    U = np.zeros((R.n, R.n))
+    cols = np.repeat(np.arange(R.n), np.diff(R.P_indptr))
+    U[R.P_indices, cols] = Px
+    return U + np.triu(U, 1).T
 
 
 # ---------------------------------------------------------- vs Ipopt
@@ -335,17 +389,45 @@ def test_names_resolve_through_the_registry():
 
 
 # ------------------------------------------------------------------ slow
+SLOW_TIGHT = {
+    "osqp": {**TIGHT["osqp"], "max_iter": 500, "acceptable_tol": 1e-11,
+             "qp": {"max_iter": 100000, "eps_abs": 1e-10, "eps_rel": 1e-10}},
+    "clarabel": {**TIGHT["clarabel"], "max_iter": 500},
+}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", ["osqp", "clarabel"])
 def test_sqp_reaches_ipopt_optimum_on_20_instances(variant):
-    """4 states from each of the 5 1D scenarios (N = 30), as the issue asks."""
-    results = []
+    """4 states from each of the 5 1D scenarios (N = 30), as the issue asks.
+
+    Every instance is solved and reported (scenario, status, iterations, KKT,
+    cost gap, input gap) before anything is asserted. The input gap is split:
+    the last stage's robot velocity (cost ``r_r u⁴/4``, flat at its optimum 0;
+    stationarity 1e-13 fixes it only to ~1e-4, for Ipopt's reference as well) is
+    reported on its own and checked to 1e-3, every other input to 1e-4.
+    """
+    rows = []
     for scenario in SCENARIOS:
-        _, tr, states = _instances(scenario, 30, 40, [5, 15, 25, 39])
-        for x0 in states:
+        prob, tr, states = _instances(scenario, 30, 40, [5, 15, 25, 39])
+        flat = list(prob.ocp.input_groups.get("robot_velocity", ()))
+        for i, x0 in enumerate(states):
             ref = _ipopt_reference(tr, x0)
-            rel, du, _ = _check_against(tr, x0, ref, variant, TIGHT[variant])
-            results.append((scenario, rel, du))
-    bad = [r for r in results if not (r[1] <= 1e-6 and r[2] <= 1e-4)]
-    assert len(results) == 20
-    assert not bad, bad
+            s = SqpSolver(variant)
+            s.setup(tr, SLOW_TIGHT[variant])
+            sol = s.solve(x0, None, None)
+            gap = np.abs(sol.U - ref["U"])
+            flat_gap = float(gap[-1, flat].max()) if flat else 0.0
+            gap[-1, flat] = 0.0
+            kkt = max(sol.extras.get(k, np.nan) for k in
+                      ("kkt_stationarity", "kkt_primal", "kkt_complementarity"))
+            rows.append({"scenario": scenario, "instance": i, "status": sol.status.name,
+                         "iterations": sol.iterations, "kkt": kkt,
+                         "rel_cost": abs(sol.cost - ref["f"]) / abs(ref["f"]),
+                         "du": float(gap.max()), "du_flat": flat_gap})
+    table = pd.DataFrame(rows)
+    print(f"\nSQP ({variant}) vs Ipopt, N = 30:\n" + table.to_string(index=False))
+    bad = table[~(table.status.isin(["SUCCESS", "ACCEPTABLE"]) & (table.rel_cost <= 1e-6)
+                  & (table.du <= 1e-4) & (table.du_flat <= 1e-3))]
+    assert len(table) == 20
+    assert bad.empty, "\n" + bad.to_string(index=False)

@@ -8,7 +8,9 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 3. ``b = -ζ F - (F_xt - F)/h``; ``A v = |v| (F(U + h v/|v|, x + hẋ, t + h) - F_xt)/h``
    (the step normalised, so that a large preconditioned direction keeps the
    difference in its linear range);
-4. ``k`` GMRES iterations for ``A U̇ = b`` from the previous ``U̇``;
+4. ``k`` GMRES iterations for ``A U̇ = b`` from the previous ``U̇``, right-
+   preconditioned by the Riccati factorisation of the exact Newton matrix at
+   ``(U, x)`` (:mod:`.riccati`, factorised once per update);
 5. ``U ← U + Δt U̇`` (and ``X, Λ`` along their condensed directions).
 
 That is ``k + 3`` evaluations of ``F`` per update. With ``ẋ`` switched off and

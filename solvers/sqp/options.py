@@ -11,7 +11,12 @@ _CHOICES = {
     "hessian": ("exact", "gauss-newton"),
     "convexify": ("riccati", "clip", "mirror"),
     "globalization": ("merit", "none"),
+    "preset": ("accurate", "mpc"),
 }
+
+_FLOATS = ("tol", "acceptable_tol", "regularization", "regularization_min", "armijo",
+           "active_curvature", "active_multiplier", "active_distance", "backtrack",
+           "min_step", "penalty_margin")
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,7 @@ class SqpOptions:
         (outside ``t_total``).
     """
 
+    preset: str = "accurate"
     tol: float = 1e-6
     acceptable_tol: float = 1e-4
     max_iter: int = 50
@@ -104,9 +110,7 @@ class SqpOptions:
         out: dict[str, Any] = {}
         try:
             for name, val in options.items():
-                if name in ("tol", "acceptable_tol", "regularization", "regularization_min", "armijo",
-                            "active_curvature", "active_multiplier", "active_distance", "backtrack",
-                            "min_step", "penalty_margin"):
+                if name in _FLOATS:
                     out[name] = float(val)
                 elif name == "max_iter":
                     if int(val) != val or int(val) < 1:

@@ -110,6 +110,31 @@ QPSOLVERS_DEFAULTS: dict[str, dict[str, Any]] = {
     "highs": {"log_to_console": False, "output_flag": False},
 }
 
+#: QP settings of the ``preset`` option, on top of the defaults above. ``accurate``
+#: (default; what the tests validate: SQP reaches KKT 1e-13 with OSQP, 1e-8 with
+#: Clarabel): the defaults. ``mpc``: loose QPs for closed-loop speed — for full SQP
+#: accurate enough for the default KKT tolerance 1e-6 (OSQP polishes its ADMM
+#: solution), for SQP-RTI loose ADMM without polishing (one inexact QP per step).
+QP_PRESETS: dict[tuple[str, str], dict[str, dict[str, Any]]] = {
+    ("mpc", "sqp"): {
+        "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True},
+        "clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7,
+                     "max_iter": 50},
+        "proxqp": {"eps_abs": 1e-7},
+    },
+    ("mpc", "sqp-rti"): {
+        "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 1000, "polishing": False},
+        "clarabel": {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6,
+                     "max_iter": 30},
+        "proxqp": {"eps_abs": 1e-5},
+    },
+}
+
+
+def preset_settings(preset: str, family: str, solver: str) -> dict[str, Any]:
+    """QP settings of a preset (``{}`` for ``accurate``); user settings go on top."""
+    return dict(QP_PRESETS.get((preset, family), {}).get(solver, {}))
+
 
 class QpsolversBackend:
     """A ``qpsolvers`` solver, the QP rebuilt on every call.

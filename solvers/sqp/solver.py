@@ -30,6 +30,7 @@ Extras per solve: ``t_linearize``, ``t_qp_build``, ``t_qp_solve``,
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any
 
@@ -41,7 +42,6 @@ from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
-from solvers.sqp.riccati import RiccatiConvexifier, StructureError
 from solvers.sqp.options import SqpOptions
 from solvers.sqp.qp import (
     ClarabelFastBackend,
@@ -50,7 +50,9 @@ from solvers.sqp.qp import (
     QpsolversBackend,
     QpStatus,
     QpStructure,
+    preset_settings,
 )
+from solvers.sqp.riccati import RiccatiConvexifier, StructureError
 
 QP_STATUS = {
     QpStatus.MAX_ITER: Status.NUMERICAL_ERROR,
@@ -101,12 +103,10 @@ class SqpSolver:
         self.riccati: RiccatiConvexifier | None = None
         if self.opts.convexify == "riccati":
             n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
-            try:
+            with contextlib.suppress(StructureError):  # not stage-wise: block clipping
                 self.riccati = RiccatiConvexifier(
                     nlp.N, nlp.nx, nlp.nu, n_path, self.ev.hess_sparsity,
                     nlp.functions["jac_g"].sparsity_out(0))
-            except StructureError:
-                pass  # not stage-wise: fall back to block-wise clipping
         self.conv = (self.riccati if self.riccati is not None else
                      BlockConvexifier(self.ev.hess_sparsity,
                                       "clip" if self.opts.convexify == "riccati"
@@ -119,11 +119,12 @@ class SqpSolver:
 
     def _make_backend(self):
         opts, s, nlp = self.opts, self.structure, self.nlp
+        qp = {**preset_settings(opts.preset, self.family, self.variant), **opts.qp}
         if opts.fast_path and self.variant == "osqp":
-            return OsqpFastBackend(s, opts.qp)
+            return OsqpFastBackend(s, qp)
         if opts.fast_path and self.variant == "clarabel":
-            return ClarabelFastBackend(s, opts.qp, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
-        return QpsolversBackend(self.variant, s, opts.qp)
+            return ClarabelFastBackend(s, qp, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
+        return QpsolversBackend(self.variant, s, qp)
 
     def reset(self) -> None:
         self._last = None
