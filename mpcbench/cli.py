@@ -79,6 +79,33 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from mpcbench import bench
+
+    if args.suite not in bench.SUITES:
+        raise MpcbenchError(f"unknown suite {args.suite!r}; available: "
+                            + ", ".join(bench.SUITES))
+    parts = tuple(args.part) if args.part else bench.PARTS
+    baseline = bench.load(args.compare) if args.compare else None
+    with tqdm(desc=f"bench {args.suite}", unit=" runs", disable=args.quiet) as bar:
+        result = bench.run_suite(bench.SUITES[args.suite], parts, progress=bar.update)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    bench.save(result, out / "bench.json")
+    text = bench.markdown(result)
+    code = 0
+    if baseline is not None:
+        cmp = bench.compare(result, baseline, enforce_timing=args.enforce_timing)
+        text += "\n## Against " + str(args.compare) + "\n\n" + cmp.markdown() + "\n"
+        code = 1 if cmp.failed else 0
+        text += "\nresult: " + ("REGRESSION" if code else "no regression") + "\n"
+    (out / "bench.md").write_text(text)
+    if args.save_baseline:
+        bench.save(result, args.save_baseline)
+    print(text)
+    return code
+
+
 def _cmd_list(args: argparse.Namespace) -> int:
     print("Formulations:")
     for name, entry in sorted(registry.plugins(registry.FORMULATIONS).items()):
@@ -139,6 +166,17 @@ def build_parser() -> argparse.ArgumentParser:
     ol.add_argument("--output", "-o", help="output folder")
     ol.add_argument("--quiet", "-q", action="store_true")
     ol.set_defaults(func=_cmd_openloop)
+    be = sub.add_parser("bench", help="accuracy/closed-loop/timing regression suite")
+    be.add_argument("suite", nargs="?", default="default")
+    be.add_argument("--part", action="append", choices=["accuracy", "closed_loop", "timing"],
+                    help="run only this part (repeatable; default: all)")
+    be.add_argument("--compare", metavar="BASELINE.json", help="fail (exit 1) on regressions")
+    be.add_argument("--save-baseline", metavar="PATH", help="write this run as a baseline")
+    be.add_argument("--enforce-timing", action="store_true",
+                    help="timing regressions fail too (default: reported only)")
+    be.add_argument("--output", "-o", default="results/bench")
+    be.add_argument("--quiet", "-q", action="store_true")
+    be.set_defaults(func=_cmd_bench)
     rep = sub.add_parser("report", help="write report.md and figures for a results folder")
     rep.add_argument("results", help="results folder")
     rep.add_argument("--no-figures", action="store_true")

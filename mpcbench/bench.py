@@ -1,0 +1,264 @@
+"""``mpcbench bench``: a fixed, versioned suite that catches accuracy and timing regressions.
+
+Parts
+-----
+accuracy
+    Every backend on a small open-loop test set (:mod:`mpcbench.openloop`, warm and
+    cold starts): success rate by mpcbench's own KKT check, median cost gap to the
+    best plan found, largest KKT residual.
+closed_loop
+    Violation % and MAE (pool means) on a few short seeded runs per scenario.
+timing
+    Per-step solve time per backend in a short closed loop, reported in seconds and
+    as a **ratio to a calibration workload** measured in the same process (a
+    compiled CasADi Hessian evaluated in a loop; median of repeats), so that the
+    figure survives noisy or different machines.
+
+Comparison (``--compare BASELINE.json``) fails (exit 1) when, for any backend present
+in both: success rate drops by more than ``success_drop`` (absolute), the cost
+gap grows by more than ``cost_gap_abs``, the largest KKT residual grows by more
+than a factor ``kkt_factor`` (and past ``kkt_floor``), the mean MAE or violation %
+grows by more than ``mae_rel``/``violation_abs``, or — only with
+``enforce_timing`` — a timing ratio grows by more than ``timing_rel``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.errors import ConfigError
+from mpcbench.metrics import run_metrics
+from mpcbench.openloop import PRESETS, benchmark, sample_instances
+from mpcbench.transcription import Transcription
+
+PARTS = ("accuracy", "closed_loop", "timing")
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    version: int
+    network: str
+    settings: dict[str, Any]
+    scenarios: tuple[str, ...]
+    solvers: tuple[tuple[str, dict[str, Any]], ...]
+    instances: int = 3
+    every: int = 8
+    seeds: tuple[int, ...] = (0, 1)
+    closed_loop_steps: int = 120
+    timing_steps: int = 40
+
+
+SUITES = {
+    "default": Suite(
+        name="default", version=1, network="1d", settings={"N": 15},
+        scenarios=("1S", "2SA"),
+        solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {}), ("sqp:osqp", {}),
+                 ("sqp-rti:clarabel", {}), ("cgmres:single", {}),
+                 ("convex-qp:clarabel", {"mode": "rti"})),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Documented defaults of ``--compare``."""
+
+    success_drop: float = 0.01
+    cost_gap_abs: float = 1e-5
+    kkt_factor: float = 10.0
+    kkt_floor: float = 1e-6
+    mae_rel: float = 0.10
+    violation_abs: float = 0.05
+    timing_rel: float = 0.5
+
+
+def calibration_seconds(repeats: int = 7, calls: int = 200) -> float:
+    """Median time of ``calls`` evaluations of a fixed compiled Hessian (the yardstick)."""
+    form = registry.formulation("canal", network="1d", settings={"N": 10})
+    tr = Transcription(form.build("1S").ocp)
+    hess = tr.functions["hess_lag"]
+    rng = np.random.default_rng(0)
+    w = rng.standard_normal(tr.n_w)
+    par = tr.param_vector(np.ones(tr.nx), None)
+    lam = rng.standard_normal(tr.ng)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            hess(w, par, 1.0, lam)
+        samples.append(time.perf_counter() - t0)
+    return float(np.median(samples))
+
+
+def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> dict[str, Any]:
+    """Run the suite's ``parts``; a JSON-ready dict of results."""
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        raise ConfigError(f"unknown bench part(s) {sorted(unknown)}; choose from {PARTS}")
+    form = registry.formulation("canal", network=suite.network, settings=suite.settings)
+    available = [(n, o) for n, o in suite.solvers if _available(n)]
+    out: dict[str, Any] = {"suite": suite.name, "version": suite.version,
+                           "parts": list(parts), "machine": _machine(),
+                           "solvers": [n for n, _ in available], "metrics": {}}
+    metrics: dict[str, dict[str, float]] = {n: {} for n, _ in available}
+    if "accuracy" in parts:
+        test_set = sample_instances(form, list(suite.scenarios), suite.instances, suite.every)
+        # accuracy must not depend on the machine's speed: a generous time limit
+        preset = replace(PRESETS["default"], time_limit=60.0)
+        df = benchmark(test_set, [(n, n, o) for n, o in available], preset, progress=progress)
+        for name, g in df.groupby("solver"):
+            kkt = g[["kkt_stationarity", "kkt_complementarity", "kkt_primal"]].max(axis=1)
+            gaps = g.loc[g["success"], "cost_gap"]
+            metrics[name].update(
+                success_rate=float(g["success"].mean()),
+                cost_gap_p50=float(gaps.median()) if len(gaps) else float("inf"),
+                kkt_max=float(kkt.max()))
+    if "closed_loop" in parts or "timing" in parts:
+        calib = calibration_seconds() if "timing" in parts else None
+        if calib is not None:
+            out["calibration_seconds"] = calib
+        for name, opts in available:
+            maes, viols, times = [], [], []
+            for scenario in suite.scenarios:
+                problem = form.build(scenario)
+                tr = Transcription(problem.ocp)
+                solver = registry.solver(name)
+                solver.setup(tr, dict(opts))
+                if "closed_loop" in parts:
+                    for seed in suite.seeds:
+                        trace = run_closed_loop(problem, solver, tr, seed=seed,
+                                                steps=suite.closed_loop_steps)
+                        m = run_metrics(problem.metrics, trace, problem.ocp.state_names,
+                                        problem.sampling_time)
+                        maes.append(m["mae_mean"])
+                        viols.append(m["violation_pct_mean"])
+                        times.append(trace["solve_time"].to_numpy()[1:])
+                        if progress is not None:
+                            progress(1)
+                elif "timing" in parts:
+                    trace = run_closed_loop(problem, solver, tr, seed=0,
+                                            steps=suite.timing_steps)
+                    times.append(trace["solve_time"].to_numpy()[1:])
+            if maes:
+                metrics[name].update(mae_mean=float(np.mean(maes)),
+                                     violation_pct_mean=float(np.mean(viols)))
+            if calib is not None:
+                step = float(np.median(np.concatenate(times)))
+                metrics[name].update(step_seconds=step, timing_ratio=step / calib)
+    out["metrics"] = metrics
+    return out
+
+
+def _available(name: str) -> bool:
+    try:
+        registry.solver(name)
+    except Exception:  # noqa: BLE001 - an unavailable backend is left out, not fatal
+        return False
+    return True
+
+
+def _machine() -> dict[str, Any]:
+    from mpcbench.runner import provenance
+
+    return provenance() | {"node": platform.node()}
+
+
+@dataclass
+class Comparison:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def failed(self) -> bool:
+        return any(r["verdict"] == "FAIL" for r in self.rows)
+
+    def markdown(self) -> str:
+        head = "| solver | metric | baseline | now | limit | verdict |\n|---|---|---|---|---|---|"
+        lines = [head] + [
+            f"| {r['solver']} | {r['metric']} | {_g(r['baseline'])} | {_g(r['now'])} | "
+            f"{r['limit']} | {r['verdict']} |" for r in self.rows]
+        return "\n".join(lines)
+
+
+def _g(v: float) -> str:
+    return f"{v:.3g}" if isinstance(v, (int, float)) else str(v)
+
+
+def compare(result: dict[str, Any], baseline: dict[str, Any], tol: Tolerances = Tolerances(),
+            enforce_timing: bool = False) -> Comparison:
+    """Diff ``result`` against ``baseline`` metric by metric (see module docstring)."""
+    if baseline.get("suite") != result.get("suite") or \
+            baseline.get("version") != result.get("version"):
+        raise ConfigError(
+            f"baseline is suite {baseline.get('suite')!r} v{baseline.get('version')}, this run "
+            f"is {result.get('suite')!r} v{result.get('version')}: save a new baseline")
+    cmp = Comparison()
+    for solver, now in result["metrics"].items():
+        base = baseline["metrics"].get(solver)
+        if base is None:
+            cmp.rows.append({"solver": solver, "metric": "-", "baseline": "absent",
+                             "now": "present", "limit": "-", "verdict": "new"})
+            continue
+        checks = {
+            "success_rate": (lambda b: b - tol.success_drop, "min"),
+            "cost_gap_p50": (lambda b: b + tol.cost_gap_abs, "max"),
+            "kkt_max": (lambda b: max(b * tol.kkt_factor, tol.kkt_floor), "max"),
+            "mae_mean": (lambda b: b * (1 + tol.mae_rel), "max"),
+            "violation_pct_mean": (lambda b: b + tol.violation_abs, "max"),
+            "timing_ratio": (lambda b: b * (1 + tol.timing_rel), "max"),
+        }
+        for metric, (limit_of, kind) in checks.items():
+            if metric not in now or metric not in base:
+                continue
+            limit = limit_of(base[metric])
+            worse = now[metric] < limit if kind == "min" else now[metric] > limit
+            verdict = "ok"
+            if worse:
+                verdict = "FAIL" if (metric != "timing_ratio" or enforce_timing) else "slower"
+            cmp.rows.append({"solver": solver, "metric": metric, "baseline": base[metric],
+                             "now": now[metric], "limit": f"{'≥' if kind == 'min' else '≤'} "
+                             f"{limit:.3g}", "verdict": verdict})
+    for solver in set(baseline["metrics"]) - set(result["metrics"]):
+        cmp.rows.append({"solver": solver, "metric": "-", "baseline": "present",
+                         "now": "absent", "limit": "-", "verdict": "FAIL"})
+    return cmp
+
+
+def markdown(result: dict[str, Any]) -> str:
+    metrics = result["metrics"]
+    keys = sorted({k for m in metrics.values() for k in m})
+    lines = [f"# mpcbench bench: suite {result['suite']} v{result['version']}", "",
+             "| solver | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    for solver, m in metrics.items():
+        lines.append(f"| {solver} | " + " | ".join(_g(m.get(k, float("nan"))) for k in keys)
+                     + " |")
+    if "calibration_seconds" in result:
+        lines += ["", f"calibration workload: {result['calibration_seconds'] * 1e3:.2f} ms"]
+    return "\n".join(lines) + "\n"
+
+
+def save(result: dict[str, Any], path: str | Path) -> None:
+    Path(path).write_text(json.dumps(result, indent=1, sort_keys=True, default=float))
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"baseline {p} does not exist (write one with --save-baseline)")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"baseline {p} is not valid JSON ({exc})") from None
+
+
+__all__ = ["SUITES", "Suite", "Tolerances", "compare", "run_suite", "save", "load",
+           "markdown"]

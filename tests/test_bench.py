@@ -1,0 +1,94 @@
+"""`mpcbench bench`: comparison logic on synthetic baselines, and the committed baseline."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from mpcbench import bench
+from mpcbench.cli import main
+from mpcbench.errors import ConfigError
+
+BASE = {
+    "suite": "default", "version": 1,
+    "metrics": {
+        "casadi:ipopt": {"success_rate": 1.0, "cost_gap_p50": 1e-6, "kkt_max": 1e-7,
+                         "mae_mean": 0.10, "violation_pct_mean": 0.0, "timing_ratio": 2.0},
+        "sqp:osqp": {"success_rate": 0.5, "cost_gap_p50": 0.0, "kkt_max": 3e-3,
+                     "mae_mean": 0.12, "violation_pct_mean": 0.0, "timing_ratio": 1.0},
+    },
+}
+
+
+def _now(**changes):
+    now = copy.deepcopy(BASE)
+    for key, value in changes.items():
+        solver, metric = key.split("__")
+        now["metrics"][solver.replace("_", ":", 1)][metric] = value
+    return now
+
+
+def test_identical_results_pass():
+    cmp = bench.compare(copy.deepcopy(BASE), BASE)
+    assert not cmp.failed and all(r["verdict"] == "ok" for r in cmp.rows)
+
+
+def test_small_noise_within_tolerances_passes():
+    cmp = bench.compare(_now(casadi_ipopt__mae_mean=0.105, casadi_ipopt__kkt_max=5e-7,
+                             casadi_ipopt__cost_gap_p50=5e-6), BASE)
+    assert not cmp.failed
+
+
+@pytest.mark.parametrize("change", [
+    {"casadi_ipopt__success_rate": 0.9},
+    {"casadi_ipopt__cost_gap_p50": 1e-3},
+    {"casadi_ipopt__kkt_max": 1e-4},
+    {"sqp_osqp__mae_mean": 0.2},
+    {"sqp_osqp__violation_pct_mean": 1.0},
+])
+def test_accuracy_regressions_fail(change):
+    cmp = bench.compare(_now(**change), BASE)
+    assert cmp.failed
+    assert "FAIL" in cmp.markdown()
+
+
+def test_timing_regression_is_advisory_unless_enforced():
+    slow = _now(casadi_ipopt__timing_ratio=4.0)
+    assert not bench.compare(slow, BASE).failed
+    assert any(r["verdict"] == "slower" for r in bench.compare(slow, BASE).rows)
+    assert bench.compare(slow, BASE, enforce_timing=True).failed
+
+
+def test_missing_backend_fails_and_other_suite_is_refused():
+    now = copy.deepcopy(BASE)
+    del now["metrics"]["sqp:osqp"]
+    assert bench.compare(now, BASE).failed
+    other = dict(copy.deepcopy(BASE), version=2)
+    with pytest.raises(ConfigError, match="save a new baseline"):
+        bench.compare(other, BASE)
+
+
+def test_bad_baseline_file(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        bench.load(tmp_path / "none.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        bench.load(bad)
+
+
+BASELINE = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline.json"
+
+
+@pytest.mark.skipif(not BASELINE.exists(), reason="no committed baseline")
+def test_accuracy_against_the_committed_baseline(tmp_path, capsys):
+    """CI's accuracy gate: the suite's accuracy part must not regress (exit 0)."""
+    code = main(["bench", "--part", "accuracy", "--compare", str(BASELINE),
+                 "-o", str(tmp_path), "-q"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    saved = json.loads((tmp_path / "bench.json").read_text())
+    assert set(saved["metrics"]) == set(json.loads(BASELINE.read_text())["metrics"])
