@@ -27,6 +27,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         study = study.model_copy(update={"seeds": args.seeds})
     if args.duration is not None:
         study = study.model_copy(update={"duration": args.duration})
+    if args.network is not None:
+        options = {**study.formulation_options, "network": args.network}
+        study = study.model_copy(update={"formulation_options": options})
     runs = expand(study)
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
@@ -129,7 +132,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     root = Path(args.results)
     if not (root / "runs").is_dir():
         raise MpcbenchError(f"{root} is not a results folder (no runs/ inside)")
-    text = write_report(root, figures=not args.no_figures)
+    text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed)
     print(text)
     return 0
 
@@ -154,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--workers", type=int, help="process-pool size (default: one per core)")
     run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
     run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")
+    run.add_argument("--network", help="network preset or TOML file (overrides the study's)")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
@@ -180,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="write report.md and figures for a results folder")
     rep.add_argument("results", help="results folder")
     rep.add_argument("--no-figures", action="store_true")
+    rep.add_argument("--allow-mixed", action="store_true",
+                     help="merge runs made with different configurations or versions")
     rep.set_defaults(func=_cmd_report)
     return parser
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mpcbench.errors import ConfigError
 from mpcbench.results import ResultsStore
 from mpcbench.stats import mean_ci
 from mpcbench.thesis import PUBLISHED
@@ -167,8 +168,39 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
     return "\n".join(lines)
 
 
-def write_report(results_dir: str | Path, figures: bool = True) -> str:
+def check_consistent(store: ResultsStore) -> None:
+    """Refuse to merge runs whose configurations differ beyond scenario, solver and seed.
+
+    Runs of one formulation must share formulation options, duration and the
+    package versions they ran with; otherwise the averages would mix
+    incomparable experiments. Raises :class:`ConfigError` naming what differs.
+    """
+    seen: dict[str, tuple[str, dict]] = {}
+    for rid in store.run_ids():
+        meta = store.meta(rid)
+        cfg = meta.get("config", {})
+        key = cfg.get("formulation", "?") + ":" + json.dumps(
+            cfg.get("formulation_options", {}).get("network", ""))
+        ident = {"formulation_options": cfg.get("formulation_options"),
+                 "duration": cfg.get("duration"),
+                 "reference_every": cfg.get("reference_every", 0),
+                 "packages": meta.get("provenance", {}).get("packages")}
+        if key not in seen:
+            seen[key] = (rid, ident)
+            continue
+        first, ref = seen[key]
+        diff = [k for k in ident if ident[k] != ref[k]]
+        if diff:
+            raise ConfigError(
+                f"runs {first} and {rid} differ in {', '.join(diff)}: they would be "
+                "averaged together; put them in separate folders or pass --allow-mixed")
+
+
+def write_report(results_dir: str | Path, figures: bool = True,
+                 allow_mixed: bool = False) -> str:
     store = ResultsStore(results_dir)
+    if not allow_mixed:
+        check_consistent(store)
     store.write_summary()
     text = "# mpcbench report\n\n" + tables_markdown(store)
     if figures and store.run_ids():

@@ -96,3 +96,38 @@ def test_list_shows_scenarios_and_solvers(capsys):
     out = capsys.readouterr().out
     assert "scenario 1SA" in out and "casadi:ipopt" in out and "available" in out
     assert textwrap.dedent(out).count("networks") >= 1
+
+
+def test_report_refuses_to_merge_different_configurations(tmp_path, capsys):
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY.replace('["1S", "none"]', '["none"]').replace("seeds = 2",
+                                                                         "seeds = 1"))
+    out = tmp_path / "res"
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures",
+                 "--duration", "3"]) == 2  # the report after the run refuses
+    err = capsys.readouterr().err
+    assert "differ in duration" in err and "--allow-mixed" in err
+    assert main(["report", str(out), "--no-figures", "--allow-mixed"]) == 0
+
+
+def test_user_network_file_from_the_command_line(tmp_path, capsys):
+    net = tmp_path / "two.toml"
+    net.write_text(
+        'name = "two"\ndimension = 1\nrobot_starts = [[0.0, 0.0]]\n'
+        '[[pools]]\nname = "A"\nposition = [0.0, 0.0]\n'
+        '[[pools]]\nname = "B"\nposition = [3.0, 0.0]\n'
+        '[[gates]]\nname = "in"\nfrom = "outside"\nto = "A"\n'
+        '[[gates]]\nname = "ab"\nfrom = "A"\nto = "B"\n'
+        '[[gates]]\nname = "out"\nfrom = "B"\nto = "outside"\n')
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY.replace('["1S", "none"]', '["1S"]').replace("seeds = 2", "seeds = 1"))
+    out = tmp_path / "res"
+    assert main(["run", str(study), "--network", str(net), "-o", str(out), "-q",
+                 "--no-figures"]) == 0
+    trace = ResultsStore(out).trace(ResultsStore(out).run_ids()[0])
+    assert {"true_level_A", "true_level_B"} <= set(trace.columns)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(net.read_text().replace('to = "B"', 'to = "C"'))
+    assert main(["run", str(study), "--network", str(bad), "-o", str(out), "-q"]) == 2
+    assert "unknown pool 'C'" in capsys.readouterr().err
