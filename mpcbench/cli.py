@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from mpcbench import registry
+from mpcbench import interrupt, registry
 from mpcbench.errors import MpcbenchError
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
@@ -193,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    interrupt.install()
     try:
         return args.func(args)
     except MpcbenchError as exc:

@@ -53,6 +53,8 @@ def run_closed_loop(
     progress: Callable[[int], None] | None = None,
     reference: Solver | None = None,
     reference_every: int = 0,
+    solve_time_limit: float | None = None,
+    run_time_limit: float | None = None,
 ) -> pd.DataFrame:
     """Run ``problem`` in closed loop with ``solver`` for ``steps`` control steps.
 
@@ -70,6 +72,12 @@ def run_closed_loop(
         OCP from the same state is also solved by ``reference`` (untimed, not
         applied), and the backend's plan is measured against it on the common NLP
         (columns ``opt_cost_gap``, ``opt_violation``, ``opt_kkt_*``, ``ref_status``).
+    solve_time_limit
+        A plan that takes longer than this (s) arrives too late: the step counts
+        as failed (status ``time_limit``) and the fallback is applied.
+    run_time_limit
+        Wall-time budget of the whole run (s); when spent, the run stops and the
+        trace so far is returned with ``trace.attrs["truncated"] = True``.
     """
     ocp = problem.ocp
     dt = problem.sampling_time
@@ -87,10 +95,19 @@ def run_closed_loop(
     stage_cost = transcription.functions["stage_cost"]
     x_names = [f"state_{n}" for n in ocp.state_names]
     u_names = [f"input_{n}" for n in ocp.input_names]
+    started = time.perf_counter()
+    truncated = False
     for k in range(steps):
+        if k and run_time_limit is not None and time.perf_counter() - started > run_time_limit:
+            truncated = True
+            break
         t0 = time.perf_counter()
         sol = solver.solve(x, p, guess)
         wall = time.perf_counter() - t0
+        if solve_time_limit is not None and wall > solve_time_limit and sol.status.ok:
+            sol = Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT,
+                           iterations=sol.iterations, solve_time=sol.solve_time,
+                           cost=sol.cost, extras=sol.extras)
         ok = sol.status.ok and np.all(np.isfinite(sol.U[0]))
         if ok:
             plan, plan_age = sol, 0
@@ -132,6 +149,9 @@ def run_closed_loop(
             rows[-1]["status"] = Status.NUMERICAL_ERROR.value
             break
     trace = pd.DataFrame(rows)
+    trace.attrs["truncated"] = truncated
+    if trace.empty:
+        return trace
     trace["status"] = trace["status"].astype("string")
     if "ref_status" in trace:
         trace["ref_status"] = trace["ref_status"].astype("string")

@@ -102,11 +102,14 @@ def execute_run(run: RunSpec, store_root: str,
     dt = problem.sampling_time
     trace = run_closed_loop(problem, solver, transcription, seed=run.seed, steps=steps,
                             progress=None if progress is None else (lambda k: progress(dt)),
-                            reference=reference, reference_every=run.reference_every)
+                            reference=reference, reference_every=run.reference_every,
+                            solve_time_limit=run.solve_time_limit,
+                            run_time_limit=run.run_time_limit)
     wall = time.perf_counter() - t0
     metrics = run_metrics(problem.metrics, trace, problem.ocp.state_names,
                           problem.sampling_time)
     metrics["wall_time"] = wall
+    metrics["truncated"] = bool(trace.attrs.get("truncated", False))
     meta = {"config": run.config, "metrics": metrics, "provenance": provenance(),
             "problem": {k: v for k, v in problem.info.items()},
             "state_names": list(problem.ocp.state_names),
@@ -205,12 +208,20 @@ def _run_process_pool(todo, store, workers, bar, finished) -> None:
         queue = manager.Queue()
         pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
                    for r in todo}
-        while pending:
-            ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                bar.update(queue.get())
-            for fut in ready:
-                finished(pending.pop(fut), fut.exception())
+        try:
+            while pending:
+                ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    bar.update(queue.get())
+                for fut in ready:
+                    finished(pending.pop(fut), fut.exception())
+        except BaseException:
+            # Ctrl-C or a configuration error: stop now; runs in flight are lost,
+            # finished ones are on disk already
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.kill()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
 
 def _run_dask(todo, store, workers, address, bar, finished) -> None:

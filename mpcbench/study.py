@@ -9,6 +9,8 @@ options, seeds, duration and where results go::
     seeds = 3                       # a count (0, 1, 2) or an explicit list [4, 7]
     duration = 300.0                # s; default: the formulation's
     output = "results/quick"        # relative to the current directory
+    solve_time_limit = 1.0          # s: a later plan counts as failed (fallback applied)
+    run_time_limit = 3600.0         # s of wall time per run: then it stops, marked truncated
     reference_every = 50            # optimality along the closed loop: every 50th step
                                     # also solve by a tight reference (default Ipopt)
     executor = "process"            # "serial", "process" (one worker per core) or "dask"
@@ -80,6 +82,8 @@ class StudySpec(BaseModel):
     duration: float | None = Field(None, gt=0)
     output: str | None = None
     open_loop: OpenLoopSpec = Field(default_factory=OpenLoopSpec)
+    solve_time_limit: float | None = Field(None, gt=0)
+    run_time_limit: float | None = Field(None, gt=0)
     reference_every: int = Field(0, ge=0)
     reference: SolverSpec = Field(default_factory=lambda: SolverSpec(
         name="casadi:ipopt", options={"tol": 1e-9, "acceptable_iter": 0,
@@ -116,11 +120,16 @@ class RunSpec:
     duration: float | None
     reference_every: int = 0
     reference: tuple[str, dict[str, Any]] | None = None
+    solve_time_limit: float | None = None
+    run_time_limit: float | None = None
 
     @property
     def config(self) -> dict[str, Any]:
         extra = {} if not self.reference_every else {
             "reference_every": self.reference_every, "reference": list(self.reference or ())}
+        for key in ("solve_time_limit", "run_time_limit"):
+            if getattr(self, key) is not None:
+                extra[key] = getattr(self, key)
         return {**extra,
             "formulation": self.formulation,
             "formulation_options": self.formulation_options,
@@ -194,5 +203,7 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     reference_every=study.reference_every,
                     reference=(study.reference.name, dict(study.reference.options))
                     if study.reference_every else None,
+                    solve_time_limit=study.solve_time_limit,
+                    run_time_limit=study.run_time_limit,
                 ))
     return runs

@@ -25,6 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mpcbench import interrupt
 from mpcbench.codegen import compile_source
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Solution, Status
@@ -184,11 +185,13 @@ class CasadiNlpSolver:
             res = self._solver(**args)
             stats = self._solver.stats()
         except RuntimeError as exc:  # a plugin that throws instead of reporting
+            interrupt.check()
             X, U = guess.X, guess.U
             return Solution(X=X, U=U, status=Status.NUMERICAL_ERROR,
                             solve_time=time.perf_counter() - t0,
                             extras={"message": str(exc)[:200]})
         elapsed = time.perf_counter() - t0
+        interrupt.check()  # CasADi reports a Ctrl-C during the solve as a failure
         w = np.asarray(res["x"]).reshape(-1)
         status = self._status(stats, w)
         X, U = nlp.unpack(w)

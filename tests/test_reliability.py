@@ -1,0 +1,94 @@
+"""Faults and limits: the loop records failures, applies its fallback and goes on."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.solution import Status
+from mpcbench.transcription import Transcription
+from solvers.casadi_nlp import CasadiNlpSolver
+
+
+def _ipopt(tr, **opts):
+    s = CasadiNlpSolver("ipopt")
+    s.setup(tr, opts)
+    return s
+
+
+def test_late_plans_count_as_failures_and_the_loop_goes_on(small_1s):
+    problem, tr = small_1s
+    trace = run_closed_loop(problem, _ipopt(tr), tr, seed=0, steps=5, solve_time_limit=1e-9)
+    assert (trace["status"] == Status.TIME_LIMIT.value).all()
+    assert trace["fallback"].all() and len(trace) == 5
+    assert np.isfinite(trace["true_level_P1"]).all()
+
+
+def test_run_time_limit_truncates_the_run(small_1s):
+    problem, tr = small_1s
+    trace = run_closed_loop(problem, _ipopt(tr), tr, seed=0, steps=1000, run_time_limit=1e-9)
+    assert trace.attrs["truncated"] and len(trace) == 1
+
+
+def test_nan_in_the_estimate_stops_the_run_and_keeps_the_trace(small_1s):
+    problem, tr = small_1s
+
+    class BrokenSensor:
+        def __init__(self, inner):
+            self.inner, self.k = inner, 0
+
+        def reset(self, plant):
+            self.k = 0
+            return self.inner.reset(plant)
+
+        def update(self, u, plant, dt):
+            self.k += 1
+            x = self.inner.update(u, plant, dt)
+            if self.k >= 3:
+                x = x.copy()
+                x[2] = np.nan
+            return x
+
+    broken = dataclasses.replace(problem, estimator=BrokenSensor(problem.estimator))
+    trace = run_closed_loop(broken, _ipopt(tr), tr, seed=0, steps=10)
+    assert len(trace) == 3 and trace["status"].iloc[-1] == Status.NUMERICAL_ERROR.value
+
+
+def test_infeasible_bounds_are_a_failed_status_with_fallback(small_1s):
+    problem, _ = small_1s
+    ocp = problem.ocp
+    x_lb = ocp.x_lb.copy()
+    x_lb[0] = 5.0  # the robot starts at 1.25: the initial state violates its bound
+    tr = Transcription(dataclasses.replace(ocp, x_lb=x_lb, name=ocp.name + "_infeasible"))
+    trace = run_closed_loop(problem, _ipopt(tr, max_iter=50), tr, seed=0, steps=3)
+    assert trace["fallback"].all()
+    assert set(trace["status"]) <= {s.value for s in Status if not s.ok}
+
+
+def test_sigint_stops_cleanly_and_a_resumed_study_completes(tmp_path):
+    study = tmp_path / "int.toml"
+    study.write_text(
+        'name = "int"\nscenarios = ["1S"]\nseeds = 5\nduration = 12.0\nexecutor = "serial"\n'
+        '[formulation_options]\nnetwork = "1d"\nsettings = { N = 8 }\n')
+    out = tmp_path / "res"
+    cmd = [sys.executable, "-m", "mpcbench.cli", "run", str(study), "-o", str(out), "-q",
+           "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list((out / "runs").glob("*.parquet"))) < 1:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "finished runs are saved" in err
+    assert "Traceback" not in err
+    kept = list((out / "runs").glob("*.parquet"))
+    assert 1 <= len(kept) < 5
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert len(list((out / "runs").glob("*.parquet"))) == 5
