@@ -6,8 +6,9 @@ one compiled continuation update at a converged point, and prints the ratio
 ``update / ((k + 3) F)`` (issue 4 asks for <= 1.5 at N = 30, k = 10). The update
 includes the Riccati factorisation of the preconditioner (``--precondition``) and
 ``k + 1`` applications of it. ``solve()`` is one whole backend call in the
-default corrector mode at a converged point (shift, one or more Newton–GMRES
-updates, Python overhead).
+default corrector mode at a converged point without shift (one update, which
+finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
+times (several updates, occasional Ipopt re-solves) are in the run traces.
 
 Usage::
 
@@ -41,7 +42,9 @@ def bench(N: int, k: int, variant: str, reps: int,
     problem = registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
     nlp = Transcription(problem.ocp)
     s = CgmresSolver(variant)
-    s.setup(nlp, {"k": k, "precondition": precondition})
+    # no shift: at a frozen state the converged plan stays converged, so solve() is
+    # one update plus the backend's Python overhead
+    s.setup(nlp, {"k": k, "precondition": precondition, "shift": False})
     x0 = np.asarray(problem.estimator.reset(problem.plant), dtype=float)
     s.solve(x0, None, None)  # initialise (Ipopt + Newton-GMRES)
     st = s._state

@@ -2,19 +2,23 @@
 
 Part 1 — per-step timing: one closed-loop run per solver (same plant seed), the
 per-step solve time (median / p95), SQP iterations, QP iterations and the timing
-split (linearise, QP build, QP solve, globalise), next to ``casadi:ipopt``; and
-the fast-path speed-up (OSQP / Clarabel updated in place vs rebuilt through
-qpsolvers) as the ratio of median QP build + solve time.
+split (linearise, QP build, QP solve, globalise; SQP-RTI also preparation /
+feedback), next to ``casadi:ipopt`` and ``casadi:fatrop``; and the fast-path
+speed-up (OSQP / Clarabel updated in place vs rebuilt through qpsolvers) as the
+ratio of median QP build + solve time. SQP runs use ``--preset`` (default
+``mpc``, the speed preset of :class:`solvers.sqp.options.SqpOptions`).
 
 Part 2 (``--closed-loop``) — closed-loop quality of SQP-RTI against Ipopt over
-seeds on every 1D scenario: violation % and MAE (mean over pools).
+seeds on every 1D scenario: violation % and MAE (mean over pools); Ipopt on the
+first ``--ipopt-seeds`` seeds only (it costs ~1 min per 2000-s run), and a
+paired table over those seeds.
 
 Timings are wall-clock on a shared machine: compare ratios within one run.
 
 Usage::
 
     python benchmarks/bench_sqp.py --steps 150
-    python benchmarks/bench_sqp.py --closed-loop --seeds 10 --cl-steps 2000
+    python benchmarks/bench_sqp.py --skip-timing --closed-loop --seeds 10 --ipopt-seeds 2
 """
 
 from __future__ import annotations
@@ -34,23 +38,26 @@ from solvers.sqp import SqpSolver
 SPLIT = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 
 
-def solver_configs(qps: list[str]) -> list[tuple[str, str, dict]]:
+def solver_configs(qps: list[str], preset: str) -> list[tuple[str, str, dict]]:
     """``(label, registry name, options)`` for every solver of part 1."""
-    cfgs: list[tuple[str, str, dict]] = [("casadi:ipopt", "casadi:ipopt", {})]
+    cfgs: list[tuple[str, str, dict]] = [("casadi:ipopt", "casadi:ipopt", {}),
+                                         ("casadi:fatrop", "casadi:fatrop", {})]
     for family in ("sqp", "sqp-rti"):
         for qp in qps:
-            cfgs.append((f"{family}:{qp}", f"{family}:{qp}", {}))
+            cfgs.append((f"{family}:{qp}", f"{family}:{qp}", {"preset": preset}))
             if qp in ("osqp", "clarabel"):
                 cfgs.append((f"{family}:{qp} (qpsolvers)", f"{family}:{qp}",
-                             {"fast_path": False}))
+                             {"preset": preset, "fast_path": False}))
+    cfgs.append(("sqp-rti:osqp (riccati)", "sqp-rti:osqp",
+                 {"preset": preset, "convexify": "riccati"}))
     return cfgs
 
 
-def timing(scenario: str, steps: int, seed: int, qps: list[str]) -> pd.DataFrame:
+def timing(scenario: str, steps: int, seed: int, qps: list[str], preset: str) -> pd.DataFrame:
     prob = registry.formulation("canal", network="1d").build(scenario)
     tr = Transcription(prob.ocp)
     rows = []
-    for label, name, opts in solver_configs(qps):
+    for label, name, opts in solver_configs(qps, preset):
         s = registry.solver(name)
         s.setup(tr, opts)
         t0 = time.perf_counter()
@@ -98,22 +105,24 @@ def fast_path_speedup(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def closed_loop(seeds: int, steps: int, solvers: list[str]) -> pd.DataFrame:
+def closed_loop(seeds: int, steps: int, solvers: list[str], ipopt_seeds: int,
+                preset: str) -> pd.DataFrame:
     rows = []
     for scenario in ("none", "1S", "2S", "1SA", "2SA"):
         prob = registry.formulation("canal", network="1d").build(scenario)
         tr = Transcription(prob.ocp)
         for name in solvers:
             s = registry.solver(name)
-            s.setup(tr, {})
-            for seed in range(seeds):
+            s.setup(tr, {} if name.startswith("casadi") else {"preset": preset})
+            n_seeds = ipopt_seeds if name.startswith("casadi") else seeds
+            for seed in range(n_seeds):
                 trace = run_closed_loop(prob, s, tr, seed=seed, steps=steps)
                 m = run_metrics(prob.metrics, trace, prob.ocp.state_names, prob.sampling_time)
                 rows.append({"scenario": scenario, "solver": name, "seed": seed,
                              "violation_pct": m["violation_pct_mean"], "mae": m["mae_mean"],
                              "t_median_ms": 1e3 * trace["solve_time"].median(),
                              "failures": int(trace["fallback"].sum())})
-            last = pd.DataFrame(rows[-seeds:])
+            last = pd.DataFrame(rows[-n_seeds:])
             print(f"  {scenario:4s} {name:16s} viol {last.violation_pct.mean():6.2f} %  "
                   f"MAE {last.mae.mean():.4f}  t {last.t_median_ms.median():.2f} ms", flush=True)
     return pd.DataFrame(rows)
@@ -127,27 +136,37 @@ def main() -> None:
     ap.add_argument("--qp", nargs="*", default=None, help="QP solvers (default: all working)")
     ap.add_argument("--closed-loop", action="store_true", help="run part 2")
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--ipopt-seeds", type=int, default=2,
+                    help="seeds for casadi solvers in part 2 (the first ones of --seeds)")
+    ap.add_argument("--preset", default="mpc", choices=("mpc", "accurate"),
+                    help="SQP option preset (see solvers.sqp.options)")
     ap.add_argument("--cl-steps", type=int, default=None, help="steps of part 2 (default: full)")
     ap.add_argument("--cl-solvers", nargs="*", default=["sqp-rti:osqp", "casadi:ipopt"])
     ap.add_argument("--skip-timing", action="store_true")
     args = ap.parse_args()
-    qps = args.qp or [v for v in SqpSolver.available_variants() if v != "highs"]
+    qps = args.qp or SqpSolver.available_variants()
     pd.set_option("display.width", 200)
     pd.set_option("display.max_columns", 30)
     if not args.skip_timing:
         print(f"part 1: 1D {args.scenario}, {args.steps} closed-loop steps, seed {args.seed}")
-        df = timing(args.scenario, args.steps, args.seed, qps)
+        df = timing(args.scenario, args.steps, args.seed, qps, args.preset)
         print(df.round(3).to_string(index=False))
         print("\nfast path vs qpsolvers (median per step):")
         print(fast_path_speedup(df).round(3).to_string(index=False))
     if args.closed_loop:
         print(f"\npart 2: {args.seeds} seeds, {args.cl_steps or 'full'} steps")
-        cl = closed_loop(args.seeds, args.cl_steps, args.cl_solvers)
+        cl = closed_loop(args.seeds, args.cl_steps, args.cl_solvers, args.ipopt_seeds,
+                         args.preset)
         summary = cl.groupby(["scenario", "solver"], sort=False).agg(
             violation_pct=("violation_pct", "mean"), violation_sd=("violation_pct", "std"),
             mae=("mae", "mean"), t_median_ms=("t_median_ms", "median"),
             failures=("failures", "sum"))
         print(summary.round(4).to_string())
+        # the same seeds for both (the first --ipopt-seeds): a paired comparison
+        paired = cl[cl.seed < args.ipopt_seeds].groupby(["scenario", "solver"], sort=False).agg(
+            violation_pct=("violation_pct", "mean"), mae=("mae", "mean"))
+        print(f"\nseeds 0..{args.ipopt_seeds - 1} only (paired):")
+        print(paired.round(4).to_string())
 
 
 if __name__ == "__main__":

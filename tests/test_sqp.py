@@ -338,11 +338,17 @@ def test_rti_step_contracts_the_kkt_residual(small):
 def test_qp_failure_maps_to_status_and_never_raises(small):
     _, tr, states, _ = small
     s = SqpSolver("osqp")
-    s.setup(tr, {"tol": 1e-12, "qp": {"max_iter": 1, "polishing": False}})
+    s.setup(tr, {"tol": 1e-12, "accept_inexact_qp": False,
+                 "qp": {"max_iter": 1, "polishing": False}})
     sol = s.solve(states[0], None, None)
     assert not sol.status.ok
     assert sol.status == Status.NUMERICAL_ERROR
     assert "QP" in sol.extras["message"]
+    # inexact QPs accepted: the line search judges the steps; still no exception,
+    # and no false success
+    s.setup(tr, {"tol": 1e-12, "max_iter": 5, "qp": {"max_iter": 1, "polishing": False}})
+    sol = s.solve(states[0], None, None)
+    assert not sol.status.ok
 
 
 def test_infeasible_qp_is_reported_not_raised(small):

@@ -1,7 +1,7 @@
 """SQP backends: full SQP (``sqp:<qp>``) and SQP real-time iteration (``sqp-rti:<qp>``).
 
-QP subproblems go to ``osqp``, ``clarabel``, ``piqp``, ``proxqp``, ``daqp`` or
-``highs`` through ``qpsolvers`` (OSQP and Clarabel also through a fixed-pattern
+QP subproblems go to ``osqp``, ``clarabel``, ``piqp``, ``proxqp`` or ``daqp``
+through ``qpsolvers`` (OSQP and Clarabel also through a fixed-pattern
 fast path). See :mod:`solvers.sqp.solver` for the algorithm.
 """
 

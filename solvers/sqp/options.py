@@ -25,9 +25,15 @@ class SqpOptions:
 
     Attributes
     ----------
+    preset
+        ``"accurate"`` (default; what ``tests/test_sqp.py`` validates against
+        Ipopt): QP solvers at tight tolerances (OSQP ``eps`` 1e-9 with polishing,
+        up to 20000 ADMM iterations; Clarabel defaults). ``"mpc"``: closed-loop
+        speed — full SQP: OSQP ``eps`` 1e-6 with polishing (accurate enough for the
+        KKT tolerance 1e-6), Clarabel gap/feasibility 1e-7; SQP-RTI: OSQP ``eps``
+        1e-4 without polishing, Clarabel 1e-6 (one inexact QP per sample). The
+        settings are in :data:`solvers.sqp.qp.QP_PRESETS`; ``qp`` overrides them.
     tol
-        KKT tolerance: stop when stationarity, primal feasibility and
-        complementarity (:mod:`mpcbench.kkt`, absolute ∞-norms) are all ``<= tol``.
     acceptable_tol
         At the iteration limit (or when a QP or the line search fails), a point
         with KKT residual ``<= acceptable_tol`` is returned as ``ACCEPTABLE``.
@@ -38,15 +44,37 @@ class SqpOptions:
         ``"gauss-newton"``: the Hessian of the objective alone (constraint
         curvature dropped — for the least-squares terms of (4.35) this is the
         Gauss–Newton matrix), convexified the same way.
-    convexify, regularization
-        Block eigenvalue modification and its floor ``δ`` (see
-        :mod:`solvers.sqp.hessian`).
+    convexify
+        ``"riccati"`` (default of ``sqp``): the sparsity-preserving backward
+        Riccati convexification of :mod:`solvers.sqp.riccati` — the QP keeps the
+        exact Hessian's solution wherever the reduced Hessian is positive definite,
+        so SQP converges like Newton's method; ``"clip"`` (default of ``sqp-rti``)
+        / ``"mirror"``: block-wise eigenvalue modification
+        (:mod:`solvers.sqp.hessian`).
+    regularization
+        Eigenvalue floor ``δ`` of modified blocks (``clip``/``mirror``: of every
+        block; ``riccati``: of the stage input blocks ``R̃``).
+    regularization_min, adaptive_regularization
+        Full SQP only: the floor used is ``max(regularization_min,
+        min(regularization, KKT residual))``, so it vanishes near a solution
+        (the flat ``r_r u⁴/4`` robot-effort direction keeps its exact curvature).
+    active_curvature, active_multiplier, active_distance
+        ``riccati`` only: a variable whose bound multiplier exceeds
+        ``active_multiplier`` and that lies within ``active_distance`` of that
+        bound gets the proximal term ``½ ρ (d_i − d̄_i)²`` with ``ρ =
+        active_curvature`` (``0`` disables it): exact when the bound stays
+        active, it keeps negative curvature blocked by active bounds (gate flows
+        at zero) from forcing a modification.
     globalization
         ``"merit"``: backtracking (Armijo) line search on the ℓ1 merit function
         ``φ(w) = f(w) + ν ‖c(w)‖₁``; ``"none"``: full steps.
     armijo, backtrack, min_step
         Sufficient-decrease constant ``η`` in ``φ(w+αd) <= φ(w) + η α Dφ(w; d)``,
         step reduction factor and the smallest step before the search fails.
+    nonmonotone
+        The Armijo test compares with the largest merit value of the last
+        ``nonmonotone`` iterates (``1``: monotone). Lets full steps through where
+        the nonlinear dynamics would make the monotone test cut them (Maratos).
     penalty_margin
         The penalty is kept at ``ν >= (1 + margin) ‖λ_QP‖_∞`` (never decreased within
         one solve), which makes the SQP step a descent direction of ``φ``.
@@ -54,6 +82,11 @@ class SqpOptions:
         For ``osqp`` and ``clarabel``: set the QP solver up once on the fixed
         sparsity pattern and update its data in place; ``False`` goes through
         ``qpsolvers.solve_problem`` on every QP.
+    accept_inexact_qp
+        Full SQP with the OSQP fast path: OSQP's last iterate at its iteration
+        limit is used as an inexact step (QP status ``inaccurate``), which the merit
+        line search accepts only where it does not increase the merit function;
+        ``False``: the solve stops with ``NUMERICAL_ERROR``.
     warm_start
         Start from the shifted guess's primal point and from the shifted previous
         multipliers; the QP solver is warm-started with them where it accepts it.
@@ -86,7 +119,9 @@ class SqpOptions:
     backtrack: float = 0.5
     min_step: float = 1e-8
     penalty_margin: float = 0.1
+    nonmonotone: int = 4
     fast_path: bool = True
+    accept_inexact_qp: bool = True
     warm_start: bool = True
     time_limit: float | None = None
     qp: dict[str, Any] = field(default_factory=dict)
@@ -112,7 +147,7 @@ class SqpOptions:
             for name, val in options.items():
                 if name in _FLOATS:
                     out[name] = float(val)
-                elif name == "max_iter":
+                elif name in ("max_iter", "nonmonotone"):
                     if int(val) != val or int(val) < 1:
                         raise ValueError("an integer >= 1")
                     out[name] = int(val)
@@ -123,6 +158,7 @@ class SqpOptions:
                         raise ValueError("a table of QP solver settings")
                     out[name] = dict(val)
                 elif name in ("fast_path", "warm_start", "rti_initial_sqp", "report_kkt",
+                              "accept_inexact_qp",
                               "adaptive_regularization"):
                     if not isinstance(val, bool):
                         raise ValueError("true or false")

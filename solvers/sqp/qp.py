@@ -256,6 +256,9 @@ class OsqpFastBackend:
         self._A_indices, self._A_indptr = A_lab.indices.copy(), A_lab.indptr.copy()
         self._Ax = np.ones(lab.size)
         self._solver = None
+        self._prepared = False
+        #: return OSQP's last iterate at its iteration limit as INACCURATE (full SQP)
+        self.accept_max_iter = False
         self._status_map = {
             "solved": QpStatus.SOLVED,
             "solved inaccurate": QpStatus.INACCURATE,
@@ -268,10 +271,27 @@ class OsqpFastBackend:
         self._Ax[self._A_from_J] = Ax_J[self._J_pos]
         return self._Ax
 
+    def prepare(self, qp: QpData) -> float:
+        """Load ``P``, ``A`` and ``q`` (OSQP refactorises here); returns the time taken.
+
+        SQP-RTI calls this in its preparation phase, so that the feedback phase
+        only updates the bounds and solves. Failures are deferred to :meth:`solve`.
+        """
+        t0 = time.perf_counter()
+        self._prepared = False
+        if self._solver is not None:
+            try:
+                self._solver.update(q=qp.q, Px=qp.Px, Ax=self._A(qp.Ax))
+                self._prepared = True
+            except Exception:  # noqa: BLE001 - retried (and reported) by solve
+                self._solver = None
+        return time.perf_counter() - t0
+
     def solve(self, qp: QpData, d0: np.ndarray | None, lam_g0: np.ndarray | None,
               lam_w0: np.ndarray | None) -> QpResult:
         s = self.s
         t0 = time.perf_counter()
+        prepared, self._prepared = self._prepared, False
         Ax = self._A(qp.Ax)
         lo = np.concatenate([qp.lg, qp.lb])
         up = np.concatenate([qp.ug, qp.ub])
@@ -286,6 +306,8 @@ class OsqpFastBackend:
                     raise ConfigError(f"OSQP rejected its settings {self.settings}: {exc}"
                                       ) from None
                 self._solver = solver
+            elif prepared:
+                self._solver.update(l=lo, u=up)
             else:
                 self._solver.update(q=qp.q, l=lo, u=up, Px=qp.Px, Ax=Ax)
             if d0 is not None or lam_g0 is not None:
@@ -304,6 +326,8 @@ class OsqpFastBackend:
         t2 = time.perf_counter()
         status = self._status_map.get(str(res.info.status).lower(), QpStatus.FAILED)
         iters = int(res.info.iter)
+        if status == QpStatus.MAX_ITER and self.accept_max_iter:
+            status = QpStatus.INACCURATE  # the last ADMM iterate; the line search judges it
         x = np.asarray(res.x, dtype=float)
         if not status.usable or x is None or not np.all(np.isfinite(x)):
             return _failed(s.n, s.m, status if not status.usable else QpStatus.FAILED,

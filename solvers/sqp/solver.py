@@ -6,7 +6,10 @@ set to ``x̂_0``) and the shifted multipliers, repeat:
 1. *linearise*: ``f, g, ∇f, J_g`` at ``w``; stop when the KKT residual
    (:mod:`mpcbench.kkt`) is ``<= tol``;
 2. *QP build*: ``P`` = exact Lagrangian Hessian (or objective Hessian for
-   Gauss–Newton) made positive definite block by block (:mod:`solvers.sqp.hessian`);
+   Gauss–Newton) made positive semidefinite by the sparsity-preserving Riccati
+   convexification (:mod:`solvers.sqp.riccati`, exact where the reduced Hessian is
+   positive definite; the equality multipliers are mapped back after the QP) or
+   block by block (:mod:`solvers.sqp.hessian`);
 3. *QP solve* (:mod:`solvers.sqp.qp`) for the step ``d`` and multipliers ``λ_QP``;
 4. *globalise*: backtracking line search on the ℓ1 merit function
    ``φ(w) = f(w) + ν ‖c(w)‖₁`` (``c`` the constraint violations, ``ν`` kept at
@@ -20,8 +23,9 @@ linearise at the shifted guess, build the QP — and a *feedback* phase — inse
 the measured state ``x̂_0`` into the initial-value constraint ``x_0 − x̂_0 = 0``
 (the only place the state enters: gradient, Jacobian and Hessian do not depend on
 it), solve the QP, take the full step. Both phases are timed
-(``t_preparation``, ``t_feedback``). A cold start runs the full SQP once
-(``rti_initial_sqp``).
+(``t_preparation``, ``t_feedback``); with OSQP the QP matrices are loaded (and
+factorised) in the preparation phase, so the feedback only updates the bounds.
+A cold start runs the full SQP once (``rti_initial_sqp``).
 
 Extras per solve: ``t_linearize``, ``t_qp_build``, ``t_qp_solve``,
 ``t_globalize``, ``t_total`` (s), ``qp_iterations`` (summed over the QPs),
@@ -75,7 +79,10 @@ class SqpSolver:
     """Full SQP with QP subproblems solved by a ``qpsolvers`` solver (see module doc)."""
 
     family = "sqp"
-    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "highs")
+    #: ``highs`` is not offered: HiGHS' QP solver (through qpsolvers 4.13, HiGHS
+    #: 1.16) returns no solution already on the first convexified QP of the canal
+    #: (an empty failure status, with either convexification)
+    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp")
     description = "SQP (convexified exact Hessian, l1-merit line search) with qpsolvers QPs"
 
     def __init__(self, variant: str = "osqp"):
@@ -96,8 +103,12 @@ class SqpSolver:
         return [v for v in cls.variants if v in have]
 
     # ----------------------------------------------------------------- setup
+    #: option defaults of this family (on top of :class:`SqpOptions`)
+    family_defaults: dict[str, Any] = {}
+
     def setup(self, transcription: Transcription, options: dict[str, Any] | None = None) -> None:
-        self.opts = SqpOptions.from_dict(options, self.name)
+        self.opts = SqpOptions.from_dict({**self.family_defaults, **(options or {})},
+                                         self.name)
         self.nlp = nlp = transcription
         self.ev = NlpEvaluator(nlp)
         self.riccati: RiccatiConvexifier | None = None
@@ -115,6 +126,9 @@ class SqpSolver:
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
         self.qp_backend = self._make_backend()
+        if isinstance(self.qp_backend, OsqpFastBackend):
+            self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
+                                               and self.opts.globalization == "merit")
         self._last = None
 
     def _make_backend(self):
@@ -203,19 +217,31 @@ class SqpSolver:
         return float(np.sum(np.maximum(nlp.lbg - g, 0.0)) + np.sum(np.maximum(g - nlp.ubg, 0.0)))
 
     def _line_search(self, w: np.ndarray, par: np.ndarray, lin: Linearization, d: np.ndarray,
-                     nu: float) -> tuple[float, bool]:
-        """Armijo backtracking on the ℓ1 merit function; ``(α, success)``."""
+                     nu: float, exact: bool = True) -> tuple[float, bool]:
+        """Armijo backtracking on the ℓ1 merit function; ``(α, success)``.
+
+        A step that is not a descent direction is taken in full when its QP was
+        solved (a point near a solution), and otherwise (an inexact QP) only where
+        it does not increase the merit function.
+        """
         o = self.opts
         phi0 = lin.f + nu * self._violation(lin.g)
         slope = float(lin.grad_f @ d) - nu * self._violation(lin.g)
-        if slope >= 0:  # not a descent direction (inexact QP near a solution): full step
-            return 1.0, True
+        # non-monotone (watchdog-style) reference: the largest merit value of the
+        # last ``nonmonotone`` iterates, which lets full steps through where the
+        # monotone test would cut them (Maratos effect of the nonlinear dynamics)
+        self._merit_hist.append(phi0)
+        phi_ref = max(self._merit_hist[-o.nonmonotone:]) if o.nonmonotone > 1 else phi0
+        if slope >= 0:
+            if exact:
+                return 1.0, True
+            slope = 0.0
         alpha = 1.0
         nlp = self.nlp
         while alpha >= o.min_step:
             wt = np.clip(w + alpha * d, nlp.lbw, nlp.ubw)
             phi = self.ev.objective(wt, par) + nu * self._violation(self.ev.constraints(wt, par))
-            if np.isfinite(phi) and phi <= phi0 + o.armijo * alpha * slope + 1e-14 * abs(phi0):
+            if np.isfinite(phi) and phi <= phi_ref + o.armijo * alpha * slope + 1e-14 * abs(phi0):
                 return alpha, True
             alpha *= o.backtrack
         return alpha, False
@@ -261,6 +287,7 @@ class SqpSolver:
         status, cost = Status.MAX_ITER, float("nan")
         lin = None
         d_prev = None
+        self._merit_hist: list[float] = []
         message = ""
         while True:
             ta = time.perf_counter()
@@ -303,7 +330,8 @@ class SqpSolver:
             if o.globalization == "merit":
                 nu = max(nu, (1.0 + o.penalty_margin) * float(np.max(np.abs(res.lam_g),
                                                                      initial=0.0)))
-                alpha, ok = self._line_search(w, par, lin, res.d, nu)
+                alpha, ok = self._line_search(w, par, lin, res.d, nu,
+                                              res.status == QpStatus.SOLVED)
             timers["t_globalize"] += time.perf_counter() - tc
             if not ok:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else Status.DIVERGED
@@ -326,6 +354,10 @@ class SqpRtiSolver(SqpSolver):
 
     family = "sqp-rti"
     description = "SQP real-time iteration (one convexified QP per step) with qpsolvers QPs"
+    #: block-wise clipping: one undamped step per sample, so the more conservative
+    #: curvature (no line search to catch an over-long exact-Newton step along the
+    #: flat robot-effort direction) and the cheaper preparation
+    family_defaults = {"convexify": "clip"}
 
     def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
         t0 = time.perf_counter()
@@ -350,9 +382,13 @@ class SqpRtiSolver(SqpSolver):
             return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, t0, timers, {})
         tb = time.perf_counter()
         qp = self._qp(w, par, lin, lam_g, None, lam_w)
+        t_load = 0.0
+        if hasattr(self.qp_backend, "prepare"):  # OSQP: matrices (and factorisation) now
+            t_load = self.qp_backend.prepare(qp)
         tc = time.perf_counter()
         timers["t_linearize"] = tb - ta
-        timers["t_qp_build"] = tc - tb
+        timers["t_qp_build"] = tc - tb - t_load
+        timers["t_qp_solve"] = t_load
         # ---- feedback: the measured state enters the initial-value rows only
         delta0 = x0 - w[: nlp.nx]
         qp.lg = qp.lg.copy()
@@ -364,7 +400,7 @@ class SqpRtiSolver(SqpSolver):
         self._recover(res)
         td = time.perf_counter()
         timers["t_qp_build"] += res.t_build
-        timers["t_qp_solve"] = res.t_solve
+        timers["t_qp_solve"] += res.t_solve
         extras = {"qp_iterations": float(res.iterations), "t_preparation": tc - ta,
                   "t_feedback": td - tc}
         if not res.status.usable:
