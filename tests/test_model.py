@@ -71,3 +71,14 @@ def test_unknown_scenario_and_setting():
 
     with pytest.raises(ConfigError, match="unknown canal setting"):
         CanalFormulation("1d", settings={"thetta": 0.5})
+
+
+def test_any_number_of_robots_and_generated_chain_networks():
+    from formulations.canal.network import Network, chain_network
+
+    net = Network.from_dict(chain_network(15, robots=4))
+    assert net.n_pools == 15 and net.n_gates == 16
+    ocp = CanalFormulation(net).build("4SA").ocp
+    assert len(ocp.state_groups["robot_position"]) == 4 and ocp.nx == 4 + 30
+    with pytest.raises(UnknownPluginError, match="<n>S"):
+        CanalFormulation("1d").build("0.5S")

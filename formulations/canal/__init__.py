@@ -7,6 +7,7 @@ Networks: the presets ``1d`` and ``2d`` or a TOML file (see :mod:`.network`).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +38,9 @@ class CanalFormulation:
     name = "canal"
     description = "irrigation canal networks with sensing/actuating robots (thesis ch. 4-5)"
 
-    def __init__(self, network: str | Path = "1d", settings: dict[str, Any] | None = None):
-        self.network = Network.load(network)
+    def __init__(self, network: str | Path | Network = "1d",
+                 settings: dict[str, Any] | None = None):
+        self.network = network if isinstance(network, Network) else Network.load(network)
         self.settings: CanalSettings = DEFAULTS.with_overrides(settings)
 
     @staticmethod
@@ -50,11 +52,19 @@ class CanalFormulation:
         return preset_names()
 
     def model(self, scenario: str) -> CanalModel:
-        if scenario not in SCENARIOS:
+        """The model of a named scenario; ``"<n>S"``/``"<n>SA"`` give n robots (any n)."""
+        if scenario in SCENARIOS:
+            return CanalModel(self.network, SCENARIOS[scenario], self.settings)
+        match = re.fullmatch(r"([1-9][0-9]?)(SA|S)", scenario)
+        if match is None:
             raise UnknownPluginError(
-                f"unknown canal scenario {scenario!r}; choose from {', '.join(SCENARIOS)}"
+                f"unknown canal scenario {scenario!r}; choose from {', '.join(SCENARIOS)} "
+                "(or '<n>S' / '<n>SA' for n robots)"
             )
-        return CanalModel(self.network, SCENARIOS[scenario], self.settings)
+        n, kind = int(match[1]), match[2]
+        desc = f"{n} robots sensing" + (" and actuating" if kind == "SA" else "")
+        return CanalModel(self.network, Scenario(scenario, n, kind == "SA", desc),
+                          self.settings)
 
     def build(self, scenario: str) -> Problem:
         model = self.model(scenario)

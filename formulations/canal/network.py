@@ -289,6 +289,26 @@ class Network:
         return lo, hi
 
 
+def chain_network(n_pools: int, robots: int = 1, spacing: float = 2.5,
+                  name: str | None = None) -> dict:
+    """A 1D series canal of ``n_pools`` pools (inflow, links, outflow) as network data.
+
+    Used for scaling studies; robots start spread evenly along the canal.
+    """
+    if n_pools < 1 or robots < 1:
+        raise ConfigError("chain_network needs at least one pool and one robot")
+    xs = [spacing * (i - (n_pools - 1) / 2) for i in range(n_pools)]
+    pools = [{"name": f"P{i + 1}", "position": [x, 0.0]} for i, x in enumerate(xs)]
+    gates = [{"name": "inflow", "from": "outside", "to": "P1"}]
+    gates += [{"name": f"P{i}-P{i + 1}", "from": f"P{i}", "to": f"P{i + 1}"}
+              for i in range(1, n_pools)]
+    gates.append({"name": "outflow", "from": f"P{n_pools}", "to": "outside"})
+    span = xs[-1] - xs[0]
+    starts = [[xs[0] + span * (j + 0.5) / robots, 0.0] for j in range(robots)]
+    return {"name": name or f"chain{n_pools}", "dimension": 1, "robot_starts": starts,
+            "pools": pools, "gates": gates}
+
+
 def preset_names() -> list[str]:
     folder = resources.files("formulations.canal").joinpath("networks")
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()

@@ -1,0 +1,56 @@
+"""Per-step solve time of every backend as the canal network grows.
+
+    python benchmarks/bench_scaling.py [--pools 7 15 30 60] [--robots 1 2 4] [--steps 15]
+
+Chain networks (`formulations.canal.network.chain_network`) with the default settings
+(N = 30); each backend runs a short closed loop from the same state and seed; the
+median per-step time (first step excluded) is reported, and the growth exponent
+``b`` of ``time ≈ a · n_pools^b`` is fitted by least squares on log-log axes.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from formulations.canal import CanalFormulation
+from formulations.canal.network import Network, chain_network
+from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
+from mpcbench.transcription import Transcription
+
+SOLVERS = ("casadi:ipopt", "casadi:fatrop", "sqp-rti:clarabel", "cgmres:single",
+           "convex-qp:clarabel")
+
+
+def step_time(name: str, pools: int, robots: int, steps: int) -> float:
+    net = Network.from_dict(chain_network(pools, robots))
+    problem = CanalFormulation(net).build(f"{robots}S")
+    tr = Transcription(problem.ocp)
+    solver = registry.solver(name)
+    solver.setup(tr, {})
+    trace = run_closed_loop(problem, solver, tr, seed=0, steps=steps)
+    return float(np.median(trace["solve_time"].to_numpy()[1:]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pools", type=int, nargs="+", default=[7, 15, 30, 60])
+    parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument("--steps", type=int, default=15)
+    parser.add_argument("--solvers", nargs="+", default=list(SOLVERS))
+    args = parser.parse_args()
+    print("| solver | robots | " + " | ".join(f"{p} pools [ms]" for p in args.pools)
+          + " | exponent |")
+    print("|---|---|" + "---|" * (len(args.pools) + 1))
+    for name in args.solvers:
+        for robots in args.robots:
+            times = [step_time(name, p, robots, args.steps) for p in args.pools]
+            b = np.polyfit(np.log(args.pools), np.log(times), 1)[0]
+            cells = " | ".join(f"{1e3 * t:.2f}" for t in times)
+            print(f"| {name} | {robots} | {cells} | {b:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
