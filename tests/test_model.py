@@ -66,7 +66,7 @@ def test_scenarios_have_the_right_dimensions():
 
 def test_unknown_scenario_and_setting():
     with pytest.raises(UnknownPluginError, match="choose from"):
-        CanalFormulation("1d").build("3S")
+        CanalFormulation("1d").build("3X")
     from mpcbench.errors import ConfigError
 
     with pytest.raises(ConfigError, match="unknown canal setting"):
