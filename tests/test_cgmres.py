@@ -217,8 +217,10 @@ def ipopt_reference(problem, nlp):
 
 
 #: largest input difference to Ipopt on the *common* NLP caused by the dummy penalty
-#: r_v = 1e-4 (the C/GMRES problem is the common one plus -r_v Σ sqrt((u-lo)(hi-u)))
-DUMMY_BIAS_BOUND = 2e-2  # measured 9.2e-3 (robot velocity, whose quartic cost is flat at rest)
+#: r_v (the C/GMRES problem is the common one plus -r_v Σ sqrt((u-lo)(hi-u))); measured
+#: 1.03e-2 at the default r_v = 1e-3 (robot velocity, quartic cost flat at rest; gate flows
+#: at their zero bound are lifted by 8.6e-3), 9.2e-3 at r_v = 1e-4
+DUMMY_BIAS_BOUND = 2e-2
 
 
 @pytest.mark.parametrize("variant", ["single", "multiple"])
