@@ -1,0 +1,68 @@
+"""The two-tank process of Figure 3.1 as a :class:`~formulations.tanks.sensing.ProcessSpec`.
+
+Scenarios: ``fixed`` (no robot; both levels measured exactly, the perfect-information
+baseline), ``sensing`` (one robot measuring with the accuracy (3.3)) and ``actuating``
+(the robot also operates the inflow valves, (3.5)–(3.6)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from formulations.tanks.defaults import TanksSettings
+from formulations.tanks.sensing import ProcessSpec, SensingModel
+
+
+@dataclass(frozen=True)
+class TanksScenario:
+    name: str
+    robots: int
+    actuating: bool
+    description: str
+
+
+SCENARIOS: dict[str, TanksScenario] = {
+    s.name: s
+    for s in (
+        TanksScenario("fixed", 0, False, "fixed sensors: both levels measured exactly"),
+        TanksScenario("sensing", 1, False, "one robot on the line measures the tanks (3.3)"),
+        TanksScenario("actuating", 1, True, "the robot measures and operates the valves (3.6)"),
+    )
+}
+
+TANKS = ("T1", "T2")
+
+
+def tank_dynamics(s: TanksSettings):
+    """``f_µ(h, q)`` of the module :mod:`formulations.tanks.defaults` (linear, coupled)."""
+    demand = np.array([s.demand1, s.demand2])
+
+    def f(h: ca.SX, q: ca.SX) -> ca.SX:
+        exchange = s.coupling * (h[0] - h[1])
+        return ca.vertcat(q[0] - demand[0] - exchange, q[1] - demand[1] + exchange)
+
+    return f
+
+
+def tanks_spec(s: TanksSettings, scenario: str) -> ProcessSpec:
+    """The two tanks with the settings ``s``."""
+    points = np.array([[s.position1], [s.position2]])
+    two = np.ones(2)
+    return ProcessSpec(
+        name=f"tanks_{scenario}", kind="level", outputs=TANKS, points=points,
+        reference=s.reference * two, upper=s.level_max * two, tracking=two,
+        initial=s.level0 * two, disturbance_variance=s.disturbance_variance * two,
+        dynamics=tank_dynamics(s), flows=TANKS, flow_lb=np.zeros(2),
+        flow_ub=s.inflow_max * two,
+        flow_nominal=np.array([s.demand1, s.demand2]),  # steady inflows at equal levels
+        flow_group="gate_flow",
+        robot_lo=np.array([s.robot_min]), robot_hi=np.array([s.robot_max]),
+        robot_starts=np.array([[s.robot_start]]), actuation_points=points,
+    )
+
+
+def tanks_model(s: TanksSettings, scenario: TanksScenario) -> SensingModel:
+    return SensingModel(tanks_spec(s, scenario.name), s, scenario.robots, scenario.actuating)
