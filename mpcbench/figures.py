@@ -139,9 +139,10 @@ def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path 
     for a, b in info.get("gate_links", []):
         if a >= 0 and b >= 0:
             ax.plot(*pos[[a, b]].T, color="lightsteelblue", lw=6, zorder=1, solid_capstyle="round")
-    ax.scatter(*pos.T, s=250, color="steelblue", zorder=2)
+    ax.scatter(*pos.T, s=300, color="steelblue", edgecolor="white", zorder=7)
     for i, name in enumerate(meta["output_names"]):
-        ax.annotate(name, pos[i], ha="center", va="center", color="white", fontsize=7, zorder=3)
+        ax.annotate(name, pos[i], ha="center", va="center", color="white", fontsize=7,
+                    fontweight="bold", zorder=8)
     t = tr["time"].to_numpy()
     for j in range(len(idx) // 2):
         xy = tr[[f"state_{snames[idx[2 * j]]}", f"state_{snames[idx[2 * j + 1]]}"]].to_numpy()
@@ -152,7 +153,7 @@ def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path 
     ax.set_aspect("equal")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.legend(loc="lower right", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, fontsize=7)
     cfg = meta["config"]
     ax.set_title(f"robot paths: {cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
     fig.tight_layout()
