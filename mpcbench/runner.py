@@ -77,11 +77,12 @@ class _QueueProgress:
 
     def flush(self) -> None:
         if self.pending:
-            self.queue.put(self.pending)
+            self.queue.put(("progress", self.pending))
             self.pending = 0.0
 
 
 def _execute_in_worker(run: RunSpec, store_root: str, queue: Any) -> tuple[str, int]:
+    queue.put(("start", run.run_id))  # the parent's hang watch starts now
     progress = _QueueProgress(queue)
     try:
         return execute_run(run, store_root, progress=progress)
@@ -201,27 +202,75 @@ def _record_failures(store: ResultsStore, failures: dict[str, str]) -> None:
     path.write_text(json.dumps(old, indent=1))
 
 
+class HungRunError(RuntimeError):
+    """A run exceeded its wall-time budget inside a solver call and was killed."""
+
+
+def _hang_limit(run: RunSpec) -> float | None:
+    """Wall time after which a run counts as hung: 1.5 × its run limit + a grace.
+
+    The grace is 60 s (environment ``MPCBENCH_HANG_GRACE`` to change it).
+    """
+    if run.run_time_limit is None:
+        return None
+    return 1.5 * run.run_time_limit + float(os.environ.get("MPCBENCH_HANG_GRACE", "60"))
+
+
 def _run_process_pool(todo, store, workers, bar, finished) -> None:
+    """Runs on a process pool; a hung run is killed and the others go on.
+
+    The closed loop checks ``run_time_limit`` between steps; a solver that never
+    returns cannot be stopped from inside, so the parent watches each running
+    run and, past :func:`_hang_limit`, kills the pool, records the run as failed
+    and restarts the runs that were still in flight on a fresh pool.
+    """
+    remaining = list(todo)
+    while remaining:
+        remaining = _pool_round(remaining, store, workers, bar, finished)
+
+
+def _kill(pool) -> None:
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        proc.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _pool_round(todo, store, workers, bar, finished) -> list[RunSpec]:
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers,
-                                                       mp_context=ctx) as pool:
+    with ctx.Manager() as manager:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
         queue = manager.Queue()
         pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
                    for r in todo}
+        started: dict[str, float] = {}  # run id -> when a worker began it
         try:
             while pending:
                 ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 while not queue.empty():
-                    bar.update(queue.get())
+                    kind, value = queue.get()
+                    if kind == "start":
+                        started[value] = time.monotonic()
+                    else:
+                        bar.update(value)
                 for fut in ready:
                     finished(pending.pop(fut), fut.exception())
+                now = time.monotonic()
+                for fut, run in pending.items():
+                    limit = _hang_limit(run)
+                    began = started.get(run.run_id)
+                    if limit is not None and began is not None and now - began > limit:
+                        _kill(pool)
+                        finished(run, HungRunError(
+                            f"no result after {now - began:.0f} s (run_time_limit "
+                            f"{run.run_time_limit:g} s): killed"))
+                        return [r for f, r in pending.items() if f is not fut]
         except BaseException:
             # Ctrl-C or a configuration error: stop now; runs in flight are lost,
             # finished ones are on disk already
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.kill()
-            pool.shutdown(wait=False, cancel_futures=True)
+            _kill(pool)
             raise
+        pool.shutdown(wait=True)
+    return []
 
 
 def _run_dask(todo, store, workers, address, bar, finished) -> None:

@@ -92,3 +92,37 @@ def test_sigint_stops_cleanly_and_a_resumed_study_completes(tmp_path):
     assert 1 <= len(kept) < 5
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     assert len(list((out / "runs").glob("*.parquet"))) == 5
+
+
+def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
+    import json
+
+    from mpcbench.results import ResultsStore
+    from mpcbench.runner import execute
+    from mpcbench.study import expand, parse_study
+
+    monkeypatch.setenv("MPCBENCH_HANG_GRACE", "3")
+    study = parse_study({
+        "name": "hang", "scenarios": ["1S"], "seeds": 2, "duration": 4.0,
+        "run_time_limit": 1.0, "formulation_options": {"network": "1d",
+                                                       "settings": {"N": 6}},
+        "solvers": [{"name": "fault:hang", "options": {"seconds": 1e6}},
+                    {"name": "casadi:ipopt"}]})
+    store = ResultsStore(tmp_path)
+    t0 = time.time()
+    done = execute(expand(study), store, executor="process", workers=2, show_progress=False)
+    assert time.time() - t0 < 120
+    assert len(done) == 2 and all("ipopt" in rid for rid in done)
+    failed = json.loads((tmp_path / "failed_runs.json").read_text())
+    assert len(failed) == 2 and all("killed" in msg for msg in failed.values())
+
+
+def test_faulty_backends_are_survived_by_the_loop(small_1s):
+    from mpcbench.faults import FaultSolver
+
+    problem, tr = small_1s
+    for variant in ("nan", "fail"):
+        solver = FaultSolver(variant)
+        solver.setup(tr, {})
+        trace = run_closed_loop(problem, solver, tr, seed=0, steps=4)
+        assert trace["fallback"].all() and np.isfinite(trace["true_level_P1"]).all()

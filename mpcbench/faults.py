@@ -1,0 +1,48 @@
+"""Fault-injection backends, for testing a study set-up against misbehaving solvers.
+
+``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour),
+``fault:raise`` raises from ``solve`` (a buggy backend), ``fault:nan`` returns a NaN
+plan that claims success, ``fault:fail`` returns a failed status with a zero plan.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from mpcbench.solution import Solution, Status
+
+
+class FaultSolver:
+    family = "fault"
+    variants = ("hang", "raise", "nan", "fail")
+    description = "fault injection (hangs, raises, NaN plans, failures) for testing"
+
+    def __init__(self, variant: str = "fail"):
+        self.variant = variant
+        self.name = f"fault:{variant}"
+
+    @classmethod
+    def available_variants(cls) -> list[str]:
+        return list(cls.variants)
+
+    def setup(self, transcription: Any, options: dict[str, Any] | None = None) -> None:
+        self.nlp = transcription
+        self.seconds = float((options or {}).get("seconds", 3600.0))
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
+        N, nx, nu = self.nlp.N, self.nlp.nx, self.nlp.nu
+        if self.variant == "hang":
+            time.sleep(self.seconds)
+        if self.variant == "raise":
+            raise RuntimeError("injected backend bug")
+        if self.variant == "nan":
+            return Solution(X=np.full((N + 1, nx), np.nan), U=np.full((N, nu), np.nan),
+                            status=Status.SUCCESS, solve_time=0.0)
+        return Solution(X=np.tile(x0, (N + 1, 1)), U=np.zeros((N, nu)),
+                        status=Status.NUMERICAL_ERROR, solve_time=0.0)
