@@ -82,6 +82,23 @@ class Tolerances:
     timing_rel: float = 0.5
 
 
+def with_options(suite: Suite, assignments: list[str]) -> Suite:
+    """The suite with ``SOLVER.KEY=VALUE`` option changes (values parsed as JSON if they can be)."""
+    solvers = {name: dict(opts) for name, opts in suite.solvers}
+    for text in assignments:
+        target, sep, raw = text.partition("=")
+        name, dot, key = target.rpartition(".")
+        if not sep or not dot or name not in solvers:
+            raise ConfigError(f"--option {text!r}: use SOLVER.KEY=VALUE with SOLVER one of "
+                              + ", ".join(solvers))
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        solvers[name][key] = value
+    return replace(suite, solvers=tuple(solvers.items()))
+
+
 def calibration_seconds(repeats: int = 7, calls: int = 200) -> float:
     """Median time of ``calls`` evaluations of a fixed compiled Hessian (the yardstick)."""
     form = registry.formulation("canal", network="1d", settings={"N": 10})

@@ -90,8 +90,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             + ", ".join(bench.SUITES))
     parts = tuple(args.part) if args.part else bench.PARTS
     baseline = bench.load(args.compare) if args.compare else None
+    suite = bench.with_options(bench.SUITES[args.suite], args.option or [])
     with tqdm(desc=f"bench {args.suite}", unit=" runs", disable=args.quiet) as bar:
-        result = bench.run_suite(bench.SUITES[args.suite], parts, progress=bar.update)
+        result = bench.run_suite(suite, parts, progress=bar.update)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     bench.save(result, out / "bench.json")
@@ -176,6 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run only this part (repeatable; default: all)")
     be.add_argument("--compare", metavar="BASELINE.json", help="fail (exit 1) on regressions")
     be.add_argument("--save-baseline", metavar="PATH", help="write this run as a baseline")
+    be.add_argument("--option", action="append", metavar="SOLVER.KEY=VALUE",
+                    help="change one solver option of the suite, e.g. casadi:ipopt.tol=1e-2")
     be.add_argument("--enforce-timing", action="store_true",
                     help="timing regressions fail too (default: reported only)")
     be.add_argument("--output", "-o", default="results/bench")

@@ -92,3 +92,11 @@ def test_accuracy_against_the_committed_baseline(tmp_path, capsys):
     assert code == 0, out
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert set(saved["metrics"]) == set(json.loads(BASELINE.read_text())["metrics"])
+
+
+def test_suite_option_overrides():
+    suite = bench.with_options(bench.SUITES["default"], ["casadi:ipopt.tol=0.1",
+                                                         "casadi:ipopt.linear_solver=mumps"])
+    assert dict(suite.solvers)["casadi:ipopt"] == {"tol": 0.1, "linear_solver": "mumps"}
+    with pytest.raises(ConfigError, match="SOLVER.KEY=VALUE"):
+        bench.with_options(bench.SUITES["default"], ["nosolver.tol=1"])
