@@ -126,3 +126,32 @@ def test_faulty_backends_are_survived_by_the_loop(small_1s):
         solver.setup(tr, {})
         trace = run_closed_loop(problem, solver, tr, seed=0, steps=4)
         assert trace["fallback"].all() and np.isfinite(trace["true_level_P1"]).all()
+
+
+def test_cgmres_made_to_diverge_fails_cleanly_in_closed_loop(small_1s):
+    from solvers.cgmres import CgmresSolver
+
+    problem, tr = small_1s
+    solver = CgmresSolver("single")
+    solver.setup(tr, {"zeta": 1e9, "init": "newton", "reinit_tol": 1e9, "f_max": 1e-3})
+    trace = run_closed_loop(problem, solver, tr, seed=0, steps=6)
+    assert len(trace) == 6 and np.isfinite(trace["true_level_P1"]).all()
+    assert trace["fallback"].any()
+    assert set(trace.loc[trace["fallback"], "status"]) <= {s.value for s in Status if not s.ok}
+
+
+def test_a_qp_solver_that_raises_is_a_failed_status(small_1s, monkeypatch):
+    import qpsolvers
+
+    from solvers.sqp import SqpSolver
+
+    problem, tr = small_1s
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("injected QP crash")
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", boom)
+    solver = SqpSolver("piqp")
+    solver.setup(tr, {})
+    trace = run_closed_loop(problem, solver, tr, seed=0, steps=3)
+    assert trace["fallback"].all() and len(trace) == 3
