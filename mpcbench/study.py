@@ -23,6 +23,7 @@ options, seeds, duration and where results go::
     [[solvers]]
     name = "casadi:ipopt"
     options = { tol = 1e-6 }
+    solve_time_limit = 0.5          # this backend's own per-solve limit (optional)
 
 Every field is checked; a bad one is reported with its name and what is allowed.
 """
@@ -53,6 +54,8 @@ class SolverSpec(BaseModel):
     name: str = Field(min_length=1)
     label: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
+    #: per-backend override of the study's ``solve_time_limit`` (s)
+    solve_time_limit: float | None = Field(None, gt=0)
 
     @property
     def display(self) -> str:
@@ -203,7 +206,7 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     reference_every=study.reference_every,
                     reference=(study.reference.name, dict(study.reference.options))
                     if study.reference_every else None,
-                    solve_time_limit=study.solve_time_limit,
+                    solve_time_limit=solver.solve_time_limit or study.solve_time_limit,
                     run_time_limit=study.run_time_limit,
                 ))
     return runs

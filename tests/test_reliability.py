@@ -155,3 +155,13 @@ def test_a_qp_solver_that_raises_is_a_failed_status(small_1s, monkeypatch):
     solver.setup(tr, {})
     trace = run_closed_loop(problem, solver, tr, seed=0, steps=3)
     assert trace["fallback"].all() and len(trace) == 3
+
+
+def test_per_backend_solve_time_limit_overrides_the_studys():
+    from mpcbench.study import expand, parse_study
+
+    study = parse_study({"name": "x", "scenarios": ["1S"], "seeds": 1, "solve_time_limit": 2.0,
+                         "solvers": [{"name": "casadi:ipopt", "solve_time_limit": 0.5},
+                                     {"name": "casadi:fatrop"}]})
+    limits = {r.solver: r.solve_time_limit for r in expand(study)}
+    assert limits == {"casadi:ipopt": 0.5, "casadi:fatrop": 2.0}
