@@ -4,8 +4,9 @@ Parts
 -----
 accuracy
     Every backend on a small open-loop test set (:mod:`mpcbench.openloop`, warm and
-    cold starts): success rate by mpcbench's own KKT check, median cost gap to the
-    best plan found, largest KKT residual.
+    cold starts): success rate by mpcbench's own KKT check, median cost gap of its
+    plans (all returned plans, on the common NLP) to the best plan found, largest
+    KKT residual.
 closed_loop
     Violation % and MAE (pool means) on a few short seeded runs per scenario.
 timing
@@ -38,6 +39,7 @@ from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
 from mpcbench.metrics import run_metrics
 from mpcbench.openloop import PRESETS, benchmark, sample_instances
+from mpcbench.study import apply_option_assignments
 from mpcbench.transcription import Transcription
 
 PARTS = ("accuracy", "closed_loop", "timing")
@@ -60,11 +62,12 @@ class Suite:
 
 SUITES = {
     "default": Suite(
-        name="default", version=1, network="1d", settings={"N": 15},
+        name="default", version=2, network="1d", settings={"N": 15},
         scenarios=("1S", "2SA"),
-        solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {}), ("sqp:osqp", {}),
-                 ("sqp-rti:clarabel", {}), ("cgmres:single", {}),
+        solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {}), ("sqp:osqp", {"preset": "mpc"}),
+                 ("sqp-rti:osqp", {"preset": "mpc"}), ("cgmres:single", {}),
                  ("convex-qp:clarabel", {"mode": "rti"})),
+        closed_loop_steps=80, timing_steps=30,
     ),
 }
 
@@ -84,18 +87,7 @@ class Tolerances:
 
 def with_options(suite: Suite, assignments: list[str]) -> Suite:
     """The suite with ``SOLVER.KEY=VALUE`` option changes (values parsed as JSON if they can be)."""
-    solvers = {name: dict(opts) for name, opts in suite.solvers}
-    for text in assignments:
-        target, sep, raw = text.partition("=")
-        name, dot, key = target.rpartition(".")
-        if not sep or not dot or name not in solvers:
-            raise ConfigError(f"--option {text!r}: use SOLVER.KEY=VALUE with SOLVER one of "
-                              + ", ".join(solvers))
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        solvers[name][key] = value
+    solvers = apply_option_assignments(dict(suite.solvers), assignments)
     return replace(suite, solvers=tuple(solvers.items()))
 
 
@@ -135,7 +127,9 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
         df = benchmark(test_set, [(n, n, o) for n, o in available], preset, progress=progress)
         for name, g in df.groupby("solver"):
             kkt = g[["kkt_stationarity", "kkt_complementarity", "kkt_primal"]].max(axis=1)
-            gaps = g.loc[g["success"], "cost_gap"]
+            # every plan the backend returned, not only the certified ones, so that
+            # backends solving a relaxed or approximate problem have a gap to track too
+            gaps = g["cost_gap"][np.isfinite(g["cost_gap"])]
             metrics[name].update(
                 success_rate=float(g["success"].mean()),
                 cost_gap_p50=float(gaps.median()) if len(gaps) else float("inf"),

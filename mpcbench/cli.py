@@ -17,7 +17,14 @@ from mpcbench.errors import MpcbenchError
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
-from mpcbench.study import builtin_study, expand, load_study
+from mpcbench.study import (
+    SolverSpec,
+    StudySpec,
+    apply_option_assignments,
+    builtin_study,
+    expand,
+    load_study,
+)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -30,6 +37,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.network is not None:
         options = {**study.formulation_options, "network": args.network}
         study = study.model_copy(update={"formulation_options": options})
+    study = _with_solver_overrides(study, args.solver or [], args.option or [])
     runs = expand(study)
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
@@ -43,6 +51,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     del report
     print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
     return 0
+
+
+def _with_solver_overrides(study: StudySpec, names: list[str],
+                           assignments: list[str]) -> StudySpec:
+    """``--solver`` replaces the study's backends; ``--option SOLVER.KEY=VALUE`` edits one."""
+    solvers = [SolverSpec(name=n) for n in names] if names else list(study.solvers)
+    by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
+                                        assignments)
+    solvers = [s.model_copy(update={"options": by_label[s.display]}) for s in solvers]
+    return study.model_copy(update={"solvers": solvers})
 
 
 def _cmd_openloop(args: argparse.Namespace) -> int:
@@ -159,6 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
     run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")
     run.add_argument("--network", help="network preset or TOML file (overrides the study's)")
+    run.add_argument("--solver", action="append", metavar="NAME",
+                     help="run this backend instead of the study's (repeatable), "
+                     "e.g. sqp-rti:osqp")
+    run.add_argument("--option", action="append", metavar="SOLVER.KEY=VALUE",
+                     help="change one backend option, e.g. sqp-rti:osqp.preset=mpc")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)

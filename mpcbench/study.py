@@ -160,6 +160,28 @@ class RunSpec:
                             self.reference], sort_keys=True, default=str))
 
 
+def apply_option_assignments(solvers: dict[str, dict[str, Any]],
+                             assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """Copy of ``{solver name: options}`` with ``SOLVER.KEY=VALUE`` changes applied.
+
+    VALUE is parsed as JSON when it can be (``1e-3``, ``true``, ``{"a": 1}``), else kept
+    as a string. An unknown SOLVER or a malformed assignment raises :class:`ConfigError`.
+    """
+    out = {name: dict(opts) for name, opts in solvers.items()}
+    for text in assignments:
+        target, sep, raw = text.partition("=")
+        name, dot, key = target.rpartition(".")
+        if not sep or not dot or not key or name not in out:
+            raise ConfigError(f"--option {text!r}: use SOLVER.KEY=VALUE with SOLVER one of "
+                              + ", ".join(out))
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out[name][key] = value
+    return out
+
+
 def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
     """Validate a study given as a dict; raises :class:`ConfigError` naming the field."""
     if not isinstance(data, dict):

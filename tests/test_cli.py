@@ -131,3 +131,21 @@ def test_user_network_file_from_the_command_line(tmp_path, capsys):
     bad.write_text(net.read_text().replace('to = "B"', 'to = "C"'))
     assert main(["run", str(study), "--network", str(bad), "-o", str(out), "-q"]) == 2
     assert "unknown pool 'C'" in capsys.readouterr().err
+
+
+def test_solver_and_option_overrides_replace_the_studys_backends(tmp_path, capsys):
+    study = tmp_path / "tiny.toml"
+    study.write_text(TINY)
+    out = tmp_path / "res"
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures", "--seeds", "1",
+                 "--solver", "casadi:fatrop", "--option", "casadi:fatrop.max_iter=40"]) == 0
+    store = ResultsStore(out)
+    metas = [store.meta(r)["config"] for r in store.run_ids()]
+    assert len(metas) == 2
+    assert {m["solver"] for m in metas} == {"casadi:fatrop"}
+    assert all(m["solver_options"] == {"max_iter": 40} for m in metas)
+    # an option for a backend that is not in the run is refused before any work
+    assert main(["run", str(study), "-o", str(tmp_path / "r2"), "-q",
+                 "--option", "casadi:fatrop.max_iter=40"]) == 2
+    assert "SOLVER one of casadi:ipopt" in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists()
