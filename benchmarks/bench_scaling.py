@@ -20,8 +20,12 @@ from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.transcription import Transcription
 
-SOLVERS = ("casadi:ipopt", "casadi:fatrop", "sqp-rti:clarabel", "cgmres:single",
-           "convex-qp:clarabel")
+#: every backend, with the options the studies use for it
+SOLVERS: dict[str, dict] = {
+    "casadi:ipopt": {}, "casadi:fatrop": {}, "sqp:osqp": {"preset": "mpc"},
+    "sqp-rti:osqp": {"preset": "mpc"}, "cgmres:single": {},
+    "convex-qp:clarabel": {"mode": "rti"},
+}
 
 
 def step_time(name: str, pools: int, robots: int, steps: int) -> float:
@@ -29,7 +33,7 @@ def step_time(name: str, pools: int, robots: int, steps: int) -> float:
     problem = CanalFormulation(net).build(f"{robots}S")
     tr = Transcription(problem.ocp)
     solver = registry.solver(name)
-    solver.setup(tr, {})
+    solver.setup(tr, dict(SOLVERS.get(name, {})))
     trace = run_closed_loop(problem, solver, tr, seed=0, steps=steps)
     return float(np.median(trace["solve_time"].to_numpy()[1:]))
 

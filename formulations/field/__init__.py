@@ -2,7 +2,7 @@
 
 ``FieldFormulation().build("1drone")`` gives the :class:`~mpcbench.problem.Problem`;
 scenarios ``fixed``, ``1drone``, ``2drones`` (see :mod:`.model`); every number in
-:mod:`.defaults`. The chapter-3 machinery is :mod:`formulations.tanks.sensing`.
+:mod:`.defaults`. The chapter-3 machinery is :mod:`formulations.sensing.model`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import Any
 
 from formulations.field.defaults import DEFAULTS, FieldSettings
 from formulations.field.model import SCENARIOS, field_model
-from formulations.tanks.sensing import SensingEstimator, SensingModel, SensingPlant
+from formulations.sensing.model import SensingEstimator, SensingModel, SensingPlant
 from mpcbench.errors import UnknownPluginError
 from mpcbench.problem import Problem
 

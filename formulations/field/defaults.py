@@ -36,12 +36,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from formulations.tanks.settings import SensingSettings
+from formulations.sensing.settings import SensingSettings
 
 
 @dataclass(frozen=True)
 class FieldSettings(SensingSettings):
-    """:class:`~formulations.tanks.settings.SensingSettings` plus the field's own numbers."""
+    """:class:`~formulations.sensing.settings.SensingSettings` plus the field's own numbers."""
 
     rows: int = 2  # collector loops (one flow each)
     cols: int = 3  # cells per loop, in series

@@ -1,4 +1,4 @@
-"""The solar field as a :class:`~formulations.tanks.sensing.ProcessSpec` (see :mod:`.defaults`).
+"""The solar field as a :class:`~formulations.sensing.model.ProcessSpec` (see :mod:`.defaults`).
 
 Scenarios: ``fixed`` (no drone; every cell measured exactly, the perfect-information
 baseline), ``1drone`` and ``2drones`` (mobile sensors in the plane, accuracy (3.3)).
@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from formulations.field.defaults import FieldSettings
-from formulations.tanks.sensing import ProcessSpec, SensingModel
+from formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.errors import FormulationError
 
 

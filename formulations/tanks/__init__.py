@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from formulations.sensing.model import SensingEstimator, SensingModel, SensingPlant
 from formulations.tanks.defaults import DEFAULTS, TanksSettings
 from formulations.tanks.model import SCENARIOS, tanks_model
-from formulations.tanks.sensing import SensingEstimator, SensingModel, SensingPlant
 from mpcbench.errors import UnknownPluginError
 from mpcbench.problem import Problem
 

@@ -23,12 +23,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from formulations.tanks.settings import SensingSettings
+from formulations.sensing.settings import SensingSettings
 
 
 @dataclass(frozen=True)
 class TanksSettings(SensingSettings):
-    """:class:`~formulations.tanks.settings.SensingSettings` plus the tanks' own numbers."""
+    """:class:`~formulations.sensing.settings.SensingSettings` plus the tanks' own numbers."""
 
     position1: float = 0.0  # measurement point (and valve) of tank 1 on the line
     position2: float = 4.0  # measurement point (and valve) of tank 2

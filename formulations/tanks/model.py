@@ -1,4 +1,4 @@
-"""The two-tank process of Figure 3.1 as a :class:`~formulations.tanks.sensing.ProcessSpec`.
+"""The two-tank process of Figure 3.1 as a :class:`~formulations.sensing.model.ProcessSpec`.
 
 Scenarios: ``fixed`` (no robot; both levels measured exactly, the perfect-information
 baseline), ``sensing`` (one robot measuring with the accuracy (3.3)) and ``actuating``
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from formulations.sensing.model import ProcessSpec, SensingModel
 from formulations.tanks.defaults import TanksSettings
-from formulations.tanks.sensing import ProcessSpec, SensingModel
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from formulations.canal import functions as fn
-from formulations.tanks.settings import SensingSettings
+from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP
 from mpcbench.problem import MetricSpec
