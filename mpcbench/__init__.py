@@ -24,7 +24,7 @@ from mpcbench.errors import (
     UnknownPluginError,
 )
 from mpcbench.metrics import run_metrics
-from mpcbench.ocp import OCP
+from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
 from mpcbench.registry import formulation, solver
@@ -35,6 +35,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "OCP",
+    "ChanceConstraint",
     "ConfigError",
     "Estimator",
     "FormulationError",

@@ -20,6 +20,35 @@ from mpcbench.errors import FormulationError
 
 
 @dataclass(frozen=True)
+class ChanceConstraint:
+    """The chance constraint a formulation's barrier stands for, as data.
+
+    ``P(x_µ,i ≤ upper_i for every i) ≥ theta`` with ``x_µ`` the states of group
+    ``mean_group`` and their variances in ``variance_group`` (thesis (4.29)–(4.30));
+    the stage cost carries it as the relaxed log barrier (4.31). Backends that
+    replace the barrier by another relaxation (the convex-QP's tightening) read
+    the limits from here instead of from a formulation's defaults. Variances are
+    floored at ``variance_floor`` wherever a standard deviation is taken.
+    """
+
+    upper: tuple[float, ...]
+    theta: float
+    variance_floor: float = 0.0
+    mean_group: str = "level_mean"
+    variance_group: str = "level_variance"
+
+    def __post_init__(self) -> None:
+        upper = tuple(float(v) for v in np.asarray(self.upper, dtype=float).reshape(-1))
+        if not upper or not all(np.isfinite(upper)):
+            raise FormulationError("chance constraint: 'upper' must be finite, one per output")
+        if not 0.0 < self.theta < 1.0:
+            raise FormulationError(f"chance constraint: theta must lie in (0, 1), got {self.theta}")
+        if not self.variance_floor >= 0.0:
+            raise FormulationError("chance constraint: variance_floor must be >= 0")
+        object.__setattr__(self, "upper", upper)
+
+
+@dataclass(frozen=True)
 class OCP:
     """Continuous-time optimal control problem.
 
@@ -47,6 +76,8 @@ class OCP:
         Parameter value used when a caller gives none.
     cost_terms
         Optional named parts of ``l`` (tracking, barrier, ...) for analysis.
+    chance_constraint
+        Optional :class:`ChanceConstraint` behind the barrier in ``l``.
     """
 
     x: ca.SX
@@ -69,6 +100,7 @@ class OCP:
     p_default: np.ndarray = field(default_factory=lambda: np.zeros(0))
     cost_terms: Mapping[str, ca.SX] = field(default_factory=dict)
     name: str = "ocp"
+    chance_constraint: ChanceConstraint | None = None
 
     def __post_init__(self) -> None:
         nx, nu = self.x.numel(), self.u.numel()
@@ -96,6 +128,14 @@ class OCP:
             np.asarray(self.u_lb) > np.asarray(self.u_ub)
         ):
             raise FormulationError(f"OCP {self.name!r}: a lower bound exceeds its upper bound")
+        cc = self.chance_constraint
+        if cc is not None:
+            for group in (cc.mean_group, cc.variance_group):
+                if len(self.state_groups.get(group, ())) != len(cc.upper):
+                    raise FormulationError(
+                        f"OCP {self.name!r}: the chance constraint has {len(cc.upper)} "
+                        f"limits but state group {group!r} has "
+                        f"{len(self.state_groups.get(group, ()))} states")
         object.__setattr__(self, "state_groups", MappingProxyType(dict(self.state_groups)))
         object.__setattr__(self, "input_groups", MappingProxyType(dict(self.input_groups)))
         object.__setattr__(self, "cost_terms", MappingProxyType(dict(self.cost_terms)))

@@ -68,10 +68,11 @@ below ``tol`` and the QP predicts no merit decrease larger than
 QP solutions are only that accurate. Newton on the quartic robot effort converges
 only linearly in the robot velocity, with negligible cost change), ``trust_region``
 (fraction of each input's range, 1.0), ``proximal`` (µ ≥ 0, 1e-6), ``x_max``
-(float or one value per pool; default ``POOL_DEFAULTS["max"]`` = 11 of
-:mod:`formulations.canal.defaults`), ``theta`` (default ``DEFAULTS.theta``),
-``risk_split`` ("bonferroni" | "independent"), ``variance_floor`` (default
-``DEFAULTS.variance_floor``), ``terminal_tightening`` (True), ``slack_weight``
+(float or one value per pool), ``theta`` and ``variance_floor`` (default for all
+three: the OCP's :class:`~mpcbench.ocp.ChanceConstraint`, i.e. the formulation's
+limits, joint level and variance floor; an OCP with level groups but no chance
+constraint needs them as options), ``risk_split`` ("bonferroni" |
+"independent"), ``terminal_tightening`` (True), ``slack_weight``
 (1e2, or None for hard constraints; the canal's tightening multipliers are far
 below it, and larger weights slow OSQP down by orders of magnitude),
 ``drop_cost_terms`` (("barrier",)), ``compiled`` (True), ``time_limit`` (s per
@@ -92,7 +93,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from formulations.canal.defaults import DEFAULTS, POOL_DEFAULTS
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Solution, Status
@@ -110,6 +110,9 @@ CVXPY_SOLVERS = {"clarabel": "CLARABEL", "osqp": "OSQP"}
 #: ADMM often stops at max_iter on these degenerate QPs (no curvature in the variances)
 #: default SCP objective tolerance per variant: no finer than the QP solver's accuracy
 TOL_OBJECTIVE = {"clarabel": 1e-8, "osqp": 1e-5}
+
+#: floor of the linearisation variance when the OCP states none (the canal's value)
+DEFAULT_VARIANCE_FLOOR = 5e-4
 
 SOLVER_DEFAULTS: dict[str, dict[str, Any]] = {
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
@@ -162,10 +165,11 @@ class QpOptions:
     tol_objective: float | None = None  # variant default, see TOL_OBJECTIVE
     trust_region: float = 1.0
     proximal: float = 1e-6
-    x_max: float | Sequence[float] = POOL_DEFAULTS["max"]
-    theta: float = DEFAULTS.theta
+    #: ``None``: the OCP's :class:`~mpcbench.ocp.ChanceConstraint` (the formulation's)
+    x_max: float | Sequence[float] | None = None
+    theta: float | None = None
     risk_split: str = "bonferroni"
-    variance_floor: float = DEFAULTS.variance_floor
+    variance_floor: float | None = None
     terminal_tightening: bool = True
     slack_weight: float | None = 1e2
     drop_cost_terms: tuple[str, ...] = ("barrier",)
@@ -205,21 +209,22 @@ class QpOptions:
             raise bad("trust_region", "a finite number > 0 (fraction of each input's range)")
         if not self.proximal >= 0:
             raise bad("proximal", ">= 0")
-        if not 0 < self.theta < 1:
-            raise bad("theta", "in (0, 1)")
+        if self.theta is not None and not 0 < self.theta < 1:
+            raise bad("theta", "in (0, 1) or None (the formulation's)")
         if self.risk_split not in ("bonferroni", "independent"):
             raise bad("risk_split", "'bonferroni' or 'independent'")
-        if not self.variance_floor > 0:
-            raise bad("variance_floor", "> 0")
+        if self.variance_floor is not None and not self.variance_floor > 0:
+            raise bad("variance_floor", "> 0 or None (the formulation's)")
         if self.slack_weight is not None and not self.slack_weight > 0:
             raise bad("slack_weight", "> 0 or None (hard constraints)")
         if self.time_limit is not None and not self.time_limit > 0:
             raise bad("time_limit", "> 0 seconds or None")
         if self.solver_options is not None and not isinstance(self.solver_options, dict):
             raise bad("solver_options", "a dict of QP solver settings")
-        xm = np.asarray(self.x_max, dtype=float)
-        if xm.ndim > 1 or not np.all(np.isfinite(xm)):
-            raise bad("x_max", "a finite number or one finite number per pool")
+        if self.x_max is not None:
+            xm = np.asarray(self.x_max, dtype=float)
+            if xm.ndim > 1 or not np.all(np.isfinite(xm)):
+                raise bad("x_max", "a finite number, one finite number per pool, or None")
         self.drop_cost_terms = tuple(self.drop_cost_terms)
 
 
@@ -313,17 +318,28 @@ class ConvexQpSolver:
         self._terminal_curved = ca.hessian(lT, x)[0].nnz() > 0
 
     def _build_tightening(self) -> None:
-        ocp = self.nlp.ocp
-        mu = tuple(ocp.state_groups.get("level_mean", ()))
-        var = tuple(ocp.state_groups.get("level_variance", ()))
+        """Limits, level and floor of the tightening: options over the OCP's chance constraint."""
+        ocp, o = self.nlp.ocp, self.opts
+        cc = ocp.chance_constraint
+        groups = (cc.mean_group, cc.variance_group) if cc else ("level_mean", "level_variance")
+        mu, var = (tuple(ocp.state_groups.get(g, ())) for g in groups)
         self._mu_idx, self._var_idx = np.array(mu, dtype=int), np.array(var, dtype=int)
         self._n_pools = len(mu)
+        self.theta = o.theta if o.theta is not None else (cc.theta if cc else None)
+        floor = o.variance_floor if o.variance_floor is not None else (
+            cc.variance_floor if cc else None)
+        self.variance_floor = floor if floor else DEFAULT_VARIANCE_FLOOR
+        x_max = o.x_max if o.x_max is not None else (cc.upper if cc else None)
         if self._n_pools == 0 or len(var) != len(mu):
             self._n_pools = 0
             self.z = float("nan")
             return
-        self.z = tightening_z(self.opts.theta, self._n_pools, self.opts.risk_split)
-        xm = np.asarray(self.opts.x_max, dtype=float).reshape(-1)
+        if self.theta is None or x_max is None:
+            raise ConfigError(
+                f"convex-qp: OCP {ocp.name!r} states no chance constraint; give the "
+                "options 'x_max' and 'theta' (and 'variance_floor') for its tightening")
+        self.z = tightening_z(self.theta, self._n_pools, o.risk_split)
+        xm = np.asarray(x_max, dtype=float).reshape(-1)
         if xm.size not in (1, self._n_pools):
             raise ConfigError(
                 f"convex-qp option 'x_max' has {xm.size} values; give one or {self._n_pools}"
@@ -451,7 +467,7 @@ class ConvexQpSolver:
         if self._n_pools:
             S = self._tight_stages
             v_bar = X[S][:, self._var_idx]
-            v_t = np.maximum(v_bar, o.variance_floor)
+            v_t = np.maximum(v_bar, self.variance_floor)
             sig = np.sqrt(v_t)
             sigma_lin = sig + (v_bar - v_t) / (2 * sig)  # tangent at v_t evaluated at v̄
             par["slope"].value = self.z / (2 * sig)

@@ -294,3 +294,31 @@ def test_short_closed_loop(variant, problem, nlp):
     assert int(trace["fallback"].sum()) == 0
     assert np.all(np.isfinite(trace["extra_nlp_cost"]))
     assert trace["extra_nlp_violation"].max() < 1e-3
+
+
+# ------------------------------------------------ limits from the formulation
+def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
+    from formulations.canal import CanalFormulation
+    from formulations.canal.network import Network, chain_network
+
+    data = chain_network(4, 1)
+    for i, pool in enumerate(data["pools"]):
+        pool["max"] = 10.5 + 0.25 * i
+    prob = CanalFormulation(Network.from_dict(data), settings={"N": 6}).build("1S")
+    cc = prob.ocp.chance_constraint
+    assert cc.upper == (10.5, 10.75, 11.0, 11.25) and cc.theta == 0.8
+    solver = make("clarabel", Transcription(prob.ocp), mode="rti")
+    np.testing.assert_array_equal(solver.x_max, cc.upper)
+    assert solver.z == pytest.approx(tightening_z(0.8, 4, "bonferroni"))
+    # an option still overrides the formulation's limits and level
+    solver = make("clarabel", Transcription(prob.ocp), mode="rti", x_max=10.0, theta=0.9)
+    np.testing.assert_array_equal(solver.x_max, np.full(4, 10.0))
+    assert solver.z == pytest.approx(tightening_z(0.9, 4, "bonferroni"))
+
+
+def test_level_groups_without_a_chance_constraint_need_the_options(problem):
+    bare = replace(problem.ocp, chance_constraint=None, name="canal_without_cc")
+    with pytest.raises(ConfigError, match="states no chance constraint.*'x_max' and 'theta'"):
+        make("clarabel", Transcription(bare), mode="rti")
+    solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8)
+    assert solver.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)

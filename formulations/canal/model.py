@@ -23,7 +23,7 @@ from formulations.canal import functions as fn
 from formulations.canal.defaults import CanalSettings
 from formulations.canal.network import Network
 from mpcbench.errors import FormulationError
-from mpcbench.ocp import OCP
+from mpcbench.ocp import OCP, ChanceConstraint
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,9 @@ class CanalModel:
             state_groups=x_groups, input_groups=u_groups,
             cost_terms=self.cost_terms,
             name=f"canal_{net.name}_{self.scenario.name}",
+            chance_constraint=ChanceConstraint(
+                upper=tuple(net.pool_array("max")), theta=s.theta,
+                variance_floor=s.variance_floor),
         )
 
     # ------------------------------------------------------ numeric helpers

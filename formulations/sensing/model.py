@@ -35,7 +35,7 @@ import numpy as np
 from formulations.canal import functions as fn
 from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
-from mpcbench.ocp import OCP
+from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.problem import MetricSpec
 
 #: mean dynamics ``f_µ(x_µ, applied_flows) -> ẋ_µ`` (CasADi SX in, SX out)
@@ -243,6 +243,9 @@ class SensingModel:
             state_names=tuple(x_names), input_names=tuple(u_names),
             state_groups=x_groups, input_groups=u_groups,
             cost_terms=self.cost_terms, name=spec.name,
+            chance_constraint=ChanceConstraint(
+                upper=tuple(np.asarray(spec.upper, dtype=float)), theta=s.theta,
+                variance_floor=s.variance_floor),
         )
 
     def metrics(self) -> MetricSpec:
