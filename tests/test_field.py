@@ -118,7 +118,7 @@ def test_plant_and_estimator_step():
     u = np.array([1.0, 0.0, 0.03])
     xi = np.random.default_rng(3).standard_normal(2)
     plant.step(u, 1.0, np.random.default_rng(3))
-    f = problem.estimator.rhs
+    f = problem.estimator.model.numeric()["mean_rhs"]
     drift = np.asarray(f(T0, u[2:])).ravel()
     truth = T0 + drift + math.sqrt(s.disturbance_variance) * xi
     np.testing.assert_allclose(plant.outputs(), truth, rtol=1e-12)

@@ -121,3 +121,32 @@ def chance_barrier(probabilities: Sequence, theta: float, gamma: float, delta: f
     for p_i in probabilities:
         prod = prod * p_i
     return -gamma * relaxed_log(prod - theta, delta)
+
+
+def variance_distance_cost(robots: Sequence, points, variances, q_v: float):
+    """``½ Σ_j ((x_r,j − M) ⊙ (x_r,j − M))ᵀ Q_v x_σ²`` with ``Q_v = q_v 1``, a term of (4.35).
+
+    Robots far from a point whose variance is large pay for it: this pulls them
+    toward the uncertain outputs.
+    """
+    total = 0.0
+    for r in robots:
+        for i, m in enumerate(points):
+            total += 0.5 * q_v * squared_distance(r, m) * variances[i]
+    return total
+
+
+def quartic_effort(robot_inputs, r_r: float, n_robots: int):
+    """Robot effort ``¼ r_r Σ u_r⁴``, a term of (4.35) (zero without robots)."""
+    return 0.25 * r_r * ca.sum1(robot_inputs**4) if n_robots else ca.SX(0)
+
+
+def level_barrier(means, variances, x_max: Sequence[float], settings) -> ca.SX:
+    """Barrier (4.31) on the joint probability (4.30) that every ``x_µ,i ≤ x_max,i`` (4.29).
+
+    ``settings`` provides ``variance_floor``, ``theta``, ``gamma``, ``barrier_delta``.
+    """
+    s = settings
+    probs = [satisfaction_probability(means[i], variances[i], float(x_max[i]),
+                                      s.variance_floor) for i in range(len(x_max))]
+    return chance_barrier(probs, s.theta, s.gamma, s.barrier_delta)

@@ -125,15 +125,10 @@ class CanalModel:
         x_max = net.pool_array("max")
         meas = net.measurement_points
         tracking = 0.5 * s.q_l * ca.sumsqr(self.xm - ref)
-        variance_distance = 0.0
-        for r in self.robots:  # ½ ((x_r − M)⊙(x_r − M))ᵀ Q_v x_σ², Q_v = q_v 1
-            for i, m in enumerate(meas):
-                variance_distance += 0.5 * s.q_v * fn.squared_distance(r, m) * self.v[i]
-        robot_effort = 0.25 * s.r_r * ca.sum1(self.ur**4) if self.n_r else ca.SX(0)
+        variance_distance = fn.variance_distance_cost(self.robots, meas, self.v, s.q_v)
+        robot_effort = fn.quartic_effort(self.ur, s.r_r, self.n_r)
         gate_effort = 0.5 * s.r_p * ca.sumsqr(self.up)
-        probs = [fn.satisfaction_probability(self.xm[i], self.v[i], x_max[i], s.variance_floor)
-                 for i in range(self.n_p)]
-        barrier = fn.chance_barrier(probs, s.theta, s.gamma, s.barrier_delta)
+        barrier = fn.level_barrier(self.xm, self.v, x_max, s)
         return {
             "tracking": ca.SX(tracking),
             "variance_distance": ca.SX(variance_distance),

@@ -16,7 +16,7 @@ the robots actuate; with no robot (perfect information) ``P ≡ 1``.
 
 The plant is Euler–Maruyama on ``f_µ`` plus ``σ_w ⊙ dW``; the estimator predicts
 with ``f_µ`` and pulls toward the measurement by (3.4), integrated exactly over one
-interval with ρ frozen (as :mod:`formulations.canal.simulation`).
+interval with ρ frozen (:mod:`formulations.proximity_sensing`).
 
 State groups follow the canal (``robot_position``, ``level_mean``,
 ``level_variance``; inputs ``robot_velocity`` and the spec's flow group), so every
@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from formulations.canal import functions as fn
+from formulations.proximity_sensing import ProximityEstimator, ProximityPlant, as_vector
 from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP, ChanceConstraint
@@ -188,15 +189,10 @@ class SensingModel:
         s, spec = self.settings, self.spec
         w = np.asarray(spec.tracking, dtype=float)
         tracking = 0.5 * s.q_l * ca.sum1(ca.DM(w) * (self.xm - spec.reference) ** 2)
-        variance_distance = ca.SX(0)
-        for r in self.robots:
-            for i, m in enumerate(points):
-                variance_distance += 0.5 * s.q_v * fn.squared_distance(r, m) * self.v[i]
-        robot_effort = 0.25 * s.r_r * ca.sum1(self.ur**4) if self.n_r else ca.SX(0)
+        variance_distance = fn.variance_distance_cost(self.robots, points, self.v, s.q_v)
+        robot_effort = fn.quartic_effort(self.ur, s.r_r, self.n_r)
         process_effort = 0.5 * s.r_p * ca.sumsqr(self.up - spec.flow_nominal)
-        probs = [fn.satisfaction_probability(self.xm[i], self.v[i], float(spec.upper[i]),
-                                             s.variance_floor) for i in range(self.n_p)]
-        barrier = fn.chance_barrier(probs, s.theta, s.gamma, s.barrier_delta)
+        barrier = fn.level_barrier(self.xm, self.v, spec.upper, s)
         return {
             "tracking": ca.SX(tracking),
             "variance_distance": ca.SX(variance_distance),
@@ -274,11 +270,7 @@ class SensingModel:
                                np.full(self.n_p, self.settings.variance0)])
 
 
-def _vec(value) -> np.ndarray:
-    return np.asarray(value, dtype=float).reshape(-1)
-
-
-class SensingPlant:
+class SensingPlant(ProximityPlant):
     """The true process: Euler–Maruyama on ``f_µ`` with ``σ_w dW``; robots clipped to the box.
 
     ``x_{k+1} = x_k + Δt f_µ(x_k, ρ_a ⊙ u_p) + sqrt(Δt) σ_w ⊙ ξ_k``, ``ξ_k ~ N(0, I)``.
@@ -288,74 +280,30 @@ class SensingPlant:
         self.model = model
         spec = model.spec
         num = model.numeric()
-        self.rho_a, self.rhs = num["rho_a"], num["mean_rhs"]
-        self.sigma = np.sqrt(np.asarray(spec.disturbance_variance, dtype=float))
-        self.x0 = np.asarray(spec.initial, dtype=float)
-        self.robot0 = np.asarray(spec.robot_starts, dtype=float)[: model.n_r].reshape(-1)
-        self.lo = np.tile(spec.robot_lo, model.n_r)
-        self.hi = np.tile(spec.robot_hi, model.n_r)
-        self.columns = [f"true_{spec.kind}_{o}" for o in spec.outputs]
-        self.reset(np.random.default_rng(0))
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.values = self.x0.copy()
-        self.robots = self.robot0.copy()
-        self.previous_robots = self.robots
-
-    def step(self, u: np.ndarray, dt: float, rng: np.random.Generator) -> None:
-        n = self.model.n_r * self.model.d
-        flows = _vec(self.rho_a(self.robots)) * u[n:]
-        noise = rng.standard_normal(self.values.size)
-        drift = dt * _vec(self.rhs(self.values, flows))
-        self.values = self.values + drift + np.sqrt(dt) * self.sigma * noise
-        self.previous_robots = self.robots
-        self.robots = np.clip(self.robots + dt * u[:n], self.lo, self.hi)
-
-    def outputs(self) -> np.ndarray:
-        return self.values.copy()
-
-    def record(self) -> dict[str, float]:
-        return {c: float(v) for c, v in zip(self.columns, self.values, strict=True)}
+        super().__init__(
+            drift=_mean_drift(num["mean_rhs"]),
+            sigma=np.sqrt(np.asarray(spec.disturbance_variance, dtype=float)),
+            x0=np.asarray(spec.initial, dtype=float),
+            robot0=np.asarray(spec.robot_starts, dtype=float)[: model.n_r].reshape(-1),
+            robot_lo=np.tile(spec.robot_lo, model.n_r),
+            robot_hi=np.tile(spec.robot_hi, model.n_r),
+            rho_a=num["rho_a"], n_inputs=model.n_u,
+            columns=[f"true_{spec.kind}_{o}" for o in spec.outputs])
 
 
-class SensingEstimator:
-    """Means by ``f_µ`` + (3.4), variances by (4.12); yields the controller state.
-
-    Per interval: ``x̂ ← x̂ + Δt f_µ(x̂, ρ_a ⊙ u_p)`` then
-    ``x̂ ← x̂ + (1 − exp(−ρ_m(x_r) Δt / T_obs)) (x − x̂)``. With no robot ``x̂ = x``.
-    """
+class SensingEstimator(ProximityEstimator):
+    """Means by ``f_µ`` + (3.4), variances by (4.12); yields the controller state."""
 
     def __init__(self, model: SensingModel):
         self.model = model
         num = model.numeric()
-        self.rho_m, self.rho_a = num["rho_m"], num["rho_a"]
-        self.rhs, self.variance_step = num["mean_rhs"], num["variance_step"]
-        self.T_obs = model.settings.T_obs
-        self.perfect = model.n_r == 0
-        self.x0 = model.initial_state()
-        self.mean = np.zeros(model.n_p)
-        self.var = np.zeros(model.n_p)
+        super().__init__(
+            drift=_mean_drift(num["mean_rhs"]), x0=model.initial_state(),
+            n_robot=model.n_r * model.d, rho_m=num["rho_m"], rho_a=num["rho_a"],
+            variance_step=num["variance_step"], T_obs=model.settings.T_obs,
+            perfect=model.n_r == 0)
 
-    def state(self, plant: SensingPlant) -> np.ndarray:
-        return np.concatenate([plant.robots, self.mean, self.var])
 
-    def reset(self, plant: SensingPlant) -> np.ndarray:
-        n, n_p = self.model.n_r * self.model.d, self.model.n_p
-        self.mean = self.x0[n:n + n_p].copy()
-        self.var = self.x0[n + n_p:].copy()
-        if self.perfect:
-            self.mean = plant.outputs()
-        return self.state(plant)
-
-    def update(self, u: np.ndarray, plant: SensingPlant, dt: float) -> np.ndarray:
-        n = self.model.n_r * self.model.d
-        before = plant.previous_robots
-        self.var = _vec(self.variance_step(self.var, before))
-        if self.perfect:
-            self.mean = plant.outputs()
-        else:
-            flows = _vec(self.rho_a(before)) * u[n:]
-            self.mean = self.mean + dt * _vec(self.rhs(self.mean, flows))
-            gain = 1.0 - np.exp(-_vec(self.rho_m(plant.robots)) * dt / self.T_obs)
-            self.mean = self.mean + gain * (plant.outputs() - self.mean)
-        return self.state(plant)
+def _mean_drift(rhs: ca.Function):
+    """The process' compiled mean dynamics ``f_µ`` as a numpy function."""
+    return lambda values, flows: as_vector(rhs(values, flows))
