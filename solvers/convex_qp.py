@@ -83,6 +83,7 @@ QP), ``solver_options`` (dict of QP solver settings passed through
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
 from collections.abc import Sequence
@@ -283,7 +284,18 @@ class ConvexQpSolver:
         self._build_functions()
         self._build_tightening()
         self._build_problem()
+        self._canonicalise()
         self.reset()
+
+    def _canonicalise(self) -> None:
+        """Let cvxpy canonicalise the DPP problem now, once, rather than in the first solve.
+
+        Every solve then takes the same path (refill the parameters into the cached
+        parametric program), so a run's result does not depend on whether it was the
+        first one on this solver object. A failure here resurfaces in ``solve``.
+        """
+        with contextlib.suppress(Exception):  # reported by the first solve instead
+            self.problem.get_problem_data(CVXPY_SOLVERS[self.variant])
 
     def _build_functions(self) -> None:
         """Stage linearisation ``(F, A, B, L, q, H, g, G)`` of the OCP, mapped over the horizon.
@@ -421,7 +433,11 @@ class ConvexQpSolver:
         self._u_range = np.where(np.isfinite(ocp.u_ub - ocp.u_lb), ocp.u_ub - ocp.u_lb, 1.0)
 
     def reset(self) -> None:
+        """Forget the previous run: cvxpy's cached solver object holds OSQP's warm start."""
         self._qp_solves = 0
+        cache = getattr(getattr(self, "problem", None), "_solver_cache", None)
+        if isinstance(cache, dict):
+            cache.clear()
 
     # ------------------------------------------------------- linearisation
     def _linearise(self, x0: np.ndarray, p: np.ndarray, X: np.ndarray, U: np.ndarray) -> None:

@@ -161,6 +161,9 @@ class QpsolversBackend:
         self.settings = {**QPSOLVERS_DEFAULTS.get(solver, {}), **settings}
         self._qpsolvers = qpsolvers
 
+    def reset(self) -> None:
+        """Nothing to forget: the QP is built afresh on every call."""
+
     def solve(self, qp: QpData, d0: np.ndarray | None, lam_g0: np.ndarray | None,
               lam_w0: np.ndarray | None) -> QpResult:
         t0 = time.perf_counter()
@@ -287,6 +290,11 @@ class OsqpFastBackend:
                 self._solver = None
         return time.perf_counter() - t0
 
+    def reset(self) -> None:
+        """Forget the previous solve (a new closed-loop run starts)."""
+        self._solver = None
+        self._prepared = False
+
     def solve(self, qp: QpData, d0: np.ndarray | None, lam_g0: np.ndarray | None,
               lam_w0: np.ndarray | None) -> QpResult:
         s = self.s
@@ -388,6 +396,11 @@ class ClarabelFastBackend:
     def _b(self, qp: QpData) -> np.ndarray:
         return np.concatenate([qp.lg[self.eq], qp.ug[self.g_up], -qp.lg[self.g_lo],
                                qp.ub[self.w_up], -qp.lb[self.w_lo]])
+
+    def reset(self) -> None:
+        """Forget the previous solve (a new closed-loop run starts)."""
+        self._solver = None
+        self._prepared = False
 
     def solve(self, qp: QpData, d0: np.ndarray | None, lam_g0: np.ndarray | None,
               lam_w0: np.ndarray | None) -> QpResult:

@@ -141,7 +141,14 @@ class SqpSolver:
         return QpsolversBackend(self.variant, s, qp)
 
     def reset(self) -> None:
+        """Forget every run-specific state: multipliers and the QP solver's workspace.
+
+        OSQP's and Clarabel's solver objects keep iterates, step sizes and
+        factorisations between calls; a run that reused them would depend on the
+        runs before it (``tests/test_reset.py``).
+        """
         self._last = None
+        self.qp_backend.reset()
 
     # ----------------------------------------------------------------- pieces
     def _start(self, x0: np.ndarray, guess: Solution | None, set_x0: bool
