@@ -351,6 +351,31 @@ def test_qp_failure_maps_to_status_and_never_raises(small):
     assert not sol.status.ok
 
 
+def test_a_qp_the_first_solver_cannot_solve_goes_to_the_fallback():
+    """OSQP capped at 1 ADMM iteration fails every QP; Clarabel behind it solves them,
+    so the closed loop equals SQP-RTI on Clarabel alone, step for step."""
+    prob, tr = _problem("1S", 10)
+    runs = {}
+    for name, opts in (("sqp-rti:osqp", {"qp": {"max_iter": 1, "polishing": False}}),
+                       ("sqp-rti:clarabel", {})):
+        s = registry.solver(name)
+        s.setup(tr, {"preset": "mpc", **opts})
+        runs[name] = run_closed_loop(prob, s, tr, seed=2, steps=12)
+    capped = runs["sqp-rti:osqp"]
+    assert not capped["fallback"].any()
+    assert (capped["extra_qp_fallbacks"].iloc[1:] == 1.0).all()
+    cols = [c for c in capped if c.startswith("input_")]
+    np.testing.assert_allclose(capped[cols].to_numpy(), runs["sqp-rti:clarabel"][cols].to_numpy(),
+                               atol=1e-7)
+    # without the fallback the same capped QPs are failed steps
+    s = registry.solver("sqp-rti:osqp")
+    s.setup(tr, {"preset": "mpc", "qp_fallback": None,
+                 "qp": {"max_iter": 1, "polishing": False}})
+    assert run_closed_loop(prob, s, tr, seed=2, steps=4)["fallback"].iloc[1:].all()
+    with pytest.raises(ConfigError, match="qp_fallback 'nosuch' is not installed"):
+        registry.solver("sqp-rti:osqp").setup(tr, {"qp_fallback": "nosuch"})
+
+
 def test_infeasible_qp_is_reported_not_raised(small):
     _, tr, _, _ = small
     s = SqpSolver("clarabel")

@@ -100,6 +100,14 @@ class SqpOptions:
     report_kkt
         SQP-RTI only: also compute the KKT residual of the returned iterate
         (outside ``t_total``).
+    qp_fallback
+        A second QP solver for a QP the first one does not solve (iteration limit,
+        numerical failure), e.g. ``"clarabel"`` behind OSQP: the same QP is solved
+        again by it, and ``extras["qp_fallbacks"]`` counts how often. Default of
+        ``sqp-rti``: ``"clarabel"`` (ADMM at 1e-4 runs into its iteration limit on
+        the rare ill-conditioned QPs of the actuating scenarios; without a second
+        solver the step, and often the next ones, would fall back to the old plan);
+        ``None`` (default of ``sqp``) switches it off.
     """
 
     preset: str = "accurate"
@@ -127,6 +135,7 @@ class SqpOptions:
     qp: dict[str, Any] = field(default_factory=dict)
     rti_initial_sqp: bool = True
     report_kkt: bool = False
+    qp_fallback: str | None = None
 
     @classmethod
     def from_dict(cls, options: dict[str, Any] | None, solver: str) -> SqpOptions:
@@ -153,6 +162,10 @@ class SqpOptions:
                     out[name] = int(val)
                 elif name == "time_limit":
                     out[name] = None if val is None else float(val)
+                elif name == "qp_fallback":
+                    if val is not None and not (isinstance(val, str) and val):
+                        raise ValueError("a QP solver name or none")
+                    out[name] = val
                 elif name == "qp":
                     if not isinstance(val, dict):
                         raise ValueError("a table of QP solver settings")

@@ -455,3 +455,45 @@ class ClarabelFastBackend:
         lam_w[self.w_lo] -= z[o + n_wu :]
         return QpResult(x, lam_g, lam_w, status, int(res.iterations), t_build=t1 - t0,
                         t_solve=t2 - t1)
+
+
+class FallbackQpBackend:
+    """A QP backend with a second one behind it for the QPs the first does not solve.
+
+    ``prepare`` (SQP-RTI's preparation phase) goes to the first backend only; the
+    second sees a QP only when the first returned an unusable status, and then
+    solves it from scratch. ``info["fallback"]`` is 1.0 when it did.
+    """
+
+    def __init__(self, primary: Any, secondary: Any):
+        self.primary, self.secondary = primary, secondary
+
+    @property
+    def accept_max_iter(self) -> bool:
+        return bool(getattr(self.primary, "accept_max_iter", False))
+
+    @accept_max_iter.setter
+    def accept_max_iter(self, value: bool) -> None:
+        if hasattr(self.primary, "accept_max_iter"):
+            self.primary.accept_max_iter = value
+
+    def prepare(self, qp: QpData) -> float:
+        return self.primary.prepare(qp) if hasattr(self.primary, "prepare") else 0.0
+
+    def reset(self) -> None:
+        self.primary.reset()
+        self.secondary.reset()
+
+    def solve(self, qp: QpData, d0: np.ndarray | None, lam_g0: np.ndarray | None,
+              lam_w0: np.ndarray | None) -> QpResult:
+        first = self.primary.solve(qp, d0, lam_g0, lam_w0)
+        if first.status.usable:
+            return first
+        second = self.secondary.solve(qp, d0, lam_g0, lam_w0)
+        second.t_build += first.t_build
+        second.t_solve += first.t_solve
+        second.iterations += first.iterations
+        second.info = {**second.info, "fallback": 1.0}
+        if not second.status.usable:
+            second.message = f"{first.message}; then {second.message}"[:200]
+        return second

@@ -49,6 +49,7 @@ from solvers.sqp.hessian import BlockConvexifier
 from solvers.sqp.options import SqpOptions
 from solvers.sqp.qp import (
     ClarabelFastBackend,
+    FallbackQpBackend,
     OsqpFastBackend,
     QpData,
     QpsolversBackend,
@@ -126,19 +127,30 @@ class SqpSolver:
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
         self.qp_backend = self._make_backend()
-        if isinstance(self.qp_backend, OsqpFastBackend):
+        if isinstance(self.qp_backend, OsqpFastBackend | FallbackQpBackend):
             self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
                                                and self.opts.globalization == "merit")
         self._last = None
 
     def _make_backend(self):
+        primary = self._qp_backend_for(self.variant, dict(self.opts.qp))
+        second = self.opts.qp_fallback
+        if second is None or second == self.variant:
+            return primary
+        if second not in _qpsolvers_available():
+            raise ConfigError(f"{self.name}: qp_fallback {second!r} is not installed; "
+                              f"available: {', '.join(_qpsolvers_available())}")
+        return FallbackQpBackend(primary, self._qp_backend_for(second, {}))
+
+    def _qp_backend_for(self, solver: str, user: dict[str, Any]):
+        """The QP backend of ``solver`` with the preset's settings and ``user``'s on top."""
         opts, s, nlp = self.opts, self.structure, self.nlp
-        qp = {**preset_settings(opts.preset, self.family, self.variant), **opts.qp}
-        if opts.fast_path and self.variant == "osqp":
+        qp = {**preset_settings(opts.preset, self.family, solver), **user}
+        if opts.fast_path and solver == "osqp":
             return OsqpFastBackend(s, qp)
-        if opts.fast_path and self.variant == "clarabel":
+        if opts.fast_path and solver == "clarabel":
             return ClarabelFastBackend(s, qp, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
-        return QpsolversBackend(self.variant, s, qp)
+        return QpsolversBackend(solver, s, qp)
 
     def reset(self) -> None:
         """Forget every run-specific state: multipliers and the QP solver's workspace.
@@ -364,7 +376,7 @@ class SqpRtiSolver(SqpSolver):
     #: block-wise clipping: one undamped step per sample, so the more conservative
     #: curvature (no line search to catch an over-long exact-Newton step along the
     #: flat robot-effort direction) and the cheaper preparation
-    family_defaults = {"convexify": "clip"}
+    family_defaults = {"convexify": "clip", "qp_fallback": "clarabel"}
 
     def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
         t0 = time.perf_counter()
@@ -409,7 +421,7 @@ class SqpRtiSolver(SqpSolver):
         timers["t_qp_build"] += res.t_build
         timers["t_qp_solve"] += res.t_solve
         extras = {"qp_iterations": float(res.iterations), "t_preparation": tc - ta,
-                  "t_feedback": td - tc}
+                  "t_feedback": td - tc, "qp_fallbacks": res.info.get("fallback", 0.0)}
         if not res.status.usable:
             extras["message"] = f"QP {res.status.value}: {res.message}"  # type: ignore
             return self._solution(w, lam_g, lam_w, QP_STATUS[res.status], 1, t0, timers,
