@@ -12,8 +12,9 @@ closed_loop
 timing
     Per-step solve time per backend in a short closed loop, reported in seconds and
     as a **ratio to a calibration workload** measured in the same process (a
-    compiled CasADi Hessian evaluated in a loop; median of repeats), so that the
-    figure survives noisy or different machines.
+    compiled CasADi Hessian evaluated in a loop; median of the repeats taken right
+    before and right after that backend's runs), so that the figure survives noisy
+    or different machines.
 
 Comparison (``--compare BASELINE.json``) fails (exit 1) when, for any backend present
 in both: success rate drops by more than ``success_drop`` (absolute), the cost
@@ -91,22 +92,34 @@ def with_options(suite: Suite, assignments: list[str]) -> Suite:
     return replace(suite, solvers=tuple(solvers.items()))
 
 
-def calibration_seconds(repeats: int = 7, calls: int = 200) -> float:
-    """Median time of ``calls`` evaluations of a fixed compiled Hessian (the yardstick)."""
-    form = registry.formulation("canal", network="1d", settings={"N": 10})
-    tr = Transcription(form.build("1S").ocp)
-    hess = tr.functions["hess_lag"]
-    rng = np.random.default_rng(0)
-    w = rng.standard_normal(tr.n_w)
-    par = tr.param_vector(np.ones(tr.nx), None)
-    lam = rng.standard_normal(tr.ng)
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            hess(w, par, 1.0, lam)
-        samples.append(time.perf_counter() - t0)
-    return float(np.median(samples))
+class Calibration:
+    """The yardstick: ``calls`` evaluations of a fixed compiled Hessian, timed ``repeats`` times.
+
+    :meth:`sample` is called right before and right after each backend's timing
+    runs, so that a machine that slows down or speeds up during the suite moves
+    both sides of that backend's ratio alike.
+    """
+
+    def __init__(self, repeats: int = 7, calls: int = 200):
+        form = registry.formulation("canal", network="1d", settings={"N": 10})
+        tr = Transcription(form.build("1S").ocp)
+        self.hess = tr.functions["hess_lag"]
+        rng = np.random.default_rng(0)
+        self.args = (rng.standard_normal(tr.n_w), tr.param_vector(np.ones(tr.nx), None), 1.0,
+                     rng.standard_normal(tr.ng))
+        self.repeats, self.calls = repeats, calls
+        self.samples: list[float] = []
+
+    def sample(self) -> list[float]:
+        """``repeats`` new timings (s), also kept in :attr:`samples`."""
+        new = []
+        for _ in range(self.repeats):
+            t0 = time.perf_counter()
+            for _ in range(self.calls):
+                self.hess(*self.args)
+            new.append(time.perf_counter() - t0)
+        self.samples += new
+        return new
 
 
 def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> dict[str, Any]:
@@ -135,11 +148,10 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
                 cost_gap_p50=float(gaps.median()) if len(gaps) else float("inf"),
                 kkt_max=float(kkt.max()))
     if "closed_loop" in parts or "timing" in parts:
-        calib = calibration_seconds() if "timing" in parts else None
-        if calib is not None:
-            out["calibration_seconds"] = calib
+        calib = Calibration() if "timing" in parts else None
         for name, opts in available:
             maes, viols, times = [], [], []
+            around = calib.sample() if calib is not None else []
             for scenario in suite.scenarios:
                 problem = form.build(scenario)
                 tr = Transcription(problem.ocp)
@@ -164,8 +176,13 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
                 metrics[name].update(mae_mean=float(np.mean(maes)),
                                      violation_pct_mean=float(np.mean(viols)))
             if calib is not None:
+                around += calib.sample()
                 step = float(np.median(np.concatenate(times)))
-                metrics[name].update(step_seconds=step, timing_ratio=step / calib)
+                metrics[name].update(step_seconds=step,
+                                     timing_ratio=step / float(np.median(around)))
+        if calib is not None:
+            out["calibration_seconds"] = float(np.median(calib.samples))
+            out["calibration_spread"] = float(np.max(calib.samples) / np.min(calib.samples))
     out["metrics"] = metrics
     return out
 
@@ -253,7 +270,9 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {solver} | " + " | ".join(_g(m.get(k, float("nan"))) for k in keys)
                      + " |")
     if "calibration_seconds" in result:
-        lines += ["", f"calibration workload: {result['calibration_seconds'] * 1e3:.2f} ms"]
+        lines += ["", f"calibration workload: {result['calibration_seconds'] * 1e3:.2f} ms"
+                  + (f" (slowest/fastest sample {result['calibration_spread']:.2f})"
+                     if "calibration_spread" in result else "")]
     return "\n".join(lines) + "\n"
 
 

@@ -100,3 +100,15 @@ def test_suite_option_overrides():
     assert dict(suite.solvers)["casadi:ipopt"] == {"tol": 0.1, "linear_solver": "mumps"}
     with pytest.raises(ConfigError, match="SOLVER.KEY=VALUE"):
         bench.with_options(bench.SUITES["default"], ["nosolver.tol=1"])
+
+
+def test_timing_part_reports_ratios_to_the_calibration_around_each_backend():
+    tiny = bench.Suite(name="tiny", version=0, network="1d", settings={"N": 5},
+                       scenarios=("1S",), solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {})),
+                       timing_steps=4)
+    result = bench.run_suite(tiny, parts=("timing",))
+    assert result["calibration_spread"] >= 1.0 and result["calibration_seconds"] > 0
+    for name in ("casadi:ipopt", "casadi:fatrop"):
+        m = result["metrics"][name]
+        assert m["timing_ratio"] > 0 and m["step_seconds"] > 0
+        assert "mae_mean" not in m  # closed-loop part not run
