@@ -117,6 +117,31 @@ def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
     assert len(failed) == 2 and all("killed" in msg for msg in failed.values())
 
 
+def test_a_backend_that_raises_fails_its_runs_only(tmp_path):
+    """A buggy plugin (``fault:raise``) costs its own runs, recorded with the error;
+    the other backend's runs of the same study finish, and a re-run retries only the
+    failed ones."""
+    import json
+
+    from mpcbench.results import ResultsStore
+    from mpcbench.runner import execute
+    from mpcbench.study import expand, parse_study
+
+    study = parse_study({
+        "name": "buggy", "scenarios": ["1S"], "seeds": 2, "duration": 3.0,
+        "formulation_options": {"network": "1d", "settings": {"N": 6}},
+        "solvers": [{"name": "fault:raise"}, {"name": "casadi:ipopt"}]})
+    store = ResultsStore(tmp_path)
+    done = execute(expand(study), store, executor="serial", show_progress=False)
+    assert len(done) == 2 and all("ipopt" in rid for rid in done)
+    failed = json.loads((tmp_path / "failed_runs.json").read_text())
+    assert len(failed) == 2 and all("injected backend bug" in m for m in failed.values())
+    # re-run: the finished runs are skipped, only the failed ones are tried again
+    assert execute(expand(study), store, executor="serial", show_progress=False) == []
+    assert sorted(store.run_ids()) == sorted(done)
+    assert json.loads((tmp_path / "failed_runs.json").read_text()).keys() == failed.keys()
+
+
 def test_faulty_backends_are_survived_by_the_loop(small_1s):
     from mpcbench.faults import FaultSolver
 
