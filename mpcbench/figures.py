@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mpcbench.results import ResultsStore  # noqa: E402
@@ -48,7 +49,9 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     ax["levels"].axhline(ref.mean(), color="green", ls="--", lw=1, label="reference")
     ax["levels"].axhline(upper.mean(), color="red", ls="--", lw=1, label="limit")
     ax["levels"].set_ylabel("level (true —,\nestimate ···)")
-    ax["levels"].legend(loc="lower left", fontsize=7, ncol=5)
+    # legend outside the data: the levels fill the panel
+    ax["levels"].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7,
+                        frameon=False)
     ax["variances"].set_ylabel("predicted\nvariance")
     ax["variances"].set_yscale("log")
     for c in [c for c in tr.columns if c.startswith("input_robot")]:
@@ -66,6 +69,9 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
                           label="failed (fallback)")
         ax["timing"].legend(loc="upper right", fontsize=7)
     ax["timing"].set_ylabel("solve time [ms]")
+    ax["timing"].yaxis.set_major_locator(mticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    ax["timing"].yaxis.set_major_formatter(mticker.FormatStrFormatter("%g"))
+    ax["timing"].yaxis.set_minor_formatter(mticker.NullFormatter())
     if has_F:
         ax["F"].semilogy(t, tr["extra_F_norm"], lw=0.6)
         ax["F"].set_ylabel("‖F‖")
