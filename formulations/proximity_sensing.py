@@ -37,6 +37,25 @@ def as_vector(value) -> np.ndarray:
     return np.asarray(value, dtype=float).reshape(-1)
 
 
+def state_input_groups(n_robot: int, n_out: int, n_in: int, flow_group: str
+                       ) -> tuple[dict[str, tuple[int, ...]], dict[str, tuple[int, ...]]]:
+    """Groups of the shared layout ``x = (x_r, x_µ, x_σ²)``, ``u = (u_r, u_p)`` ((4.36)).
+
+    ``n_robot`` robot coordinates, ``n_out`` outputs (means and variances), ``n_in``
+    process inputs in the group ``flow_group``.
+    """
+    x_groups = {
+        "robot_position": tuple(range(n_robot)),
+        "level_mean": tuple(range(n_robot, n_robot + n_out)),
+        "level_variance": tuple(range(n_robot + n_out, n_robot + 2 * n_out)),
+    }
+    u_groups = {
+        "robot_velocity": tuple(range(n_robot)),
+        flow_group: tuple(range(n_robot, n_robot + n_in)),
+    }
+    return x_groups, u_groups
+
+
 class ProximityPlant:
     """The true process: outputs ``values`` and robot positions ``robots``."""
 

@@ -150,3 +150,23 @@ def level_barrier(means, variances, x_max: Sequence[float], settings) -> ca.SX:
     probs = [satisfaction_probability(means[i], variances[i], float(x_max[i]),
                                       s.variance_floor) for i in range(len(x_max))]
     return chance_barrier(probs, s.theta, s.gamma, s.barrier_delta)
+
+
+def stage_cost_terms(tracking, process_effort, robots: Sequence, points, means, variances,
+                     robot_inputs, n_robots: int, x_max: Sequence[float], settings
+                     ) -> dict[str, ca.SX]:
+    """The five named terms of the stage cost (4.35), shared by every formulation family.
+
+    A family builds its own ``tracking`` and ``process_effort`` (gate) terms; the
+    variance-distance term, the quartic robot effort and the chance-constraint
+    barrier are the same for all. ``settings`` provides ``q_v``, ``r_r`` and the
+    barrier's numbers (:func:`level_barrier`).
+    """
+    return {
+        "tracking": ca.SX(tracking),
+        "variance_distance": ca.SX(variance_distance_cost(robots, points, variances,
+                                                          settings.q_v)),
+        "robot_effort": ca.SX(quartic_effort(robot_inputs, settings.r_r, n_robots)),
+        "gate_effort": ca.SX(process_effort),
+        "barrier": ca.SX(level_barrier(means, variances, x_max, settings)),
+    }

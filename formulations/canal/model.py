@@ -22,6 +22,7 @@ import numpy as np
 from formulations.canal import functions as fn
 from formulations.canal.defaults import CanalSettings
 from formulations.canal.network import Network
+from formulations.proximity_sensing import state_input_groups
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP, ChanceConstraint
 
@@ -125,17 +126,9 @@ class CanalModel:
         x_max = net.pool_array("max")
         meas = net.measurement_points
         tracking = 0.5 * s.q_l * ca.sumsqr(self.xm - ref)
-        variance_distance = fn.variance_distance_cost(self.robots, meas, self.v, s.q_v)
-        robot_effort = fn.quartic_effort(self.ur, s.r_r, self.n_r)
         gate_effort = 0.5 * s.r_p * ca.sumsqr(self.up)
-        barrier = fn.level_barrier(self.xm, self.v, x_max, s)
-        return {
-            "tracking": ca.SX(tracking),
-            "variance_distance": ca.SX(variance_distance),
-            "robot_effort": ca.SX(robot_effort),
-            "gate_effort": ca.SX(gate_effort),
-            "barrier": ca.SX(barrier),
-        }
+        return fn.stage_cost_terms(tracking, gate_effort, self.robots, meas, self.xm, self.v,
+                                   self.ur, self.n_r, x_max, s)
 
     # ------------------------------------------------------------------ OCP
     def names(self) -> tuple[list[str], list[str], dict, dict]:
@@ -145,16 +138,7 @@ class CanalModel:
         pools = self.network.pool_names
         x_names = robot_pos + [f"level_{p}" for p in pools] + [f"var_{p}" for p in pools]
         u_names = robot_vel + [f"flow_{g}" for g in self.network.gate_names]
-        nrd = self.n_r * self.d
-        x_groups = {
-            "robot_position": tuple(range(nrd)),
-            "level_mean": tuple(range(nrd, nrd + self.n_p)),
-            "level_variance": tuple(range(nrd + self.n_p, nrd + 2 * self.n_p)),
-        }
-        u_groups = {
-            "robot_velocity": tuple(range(nrd)),
-            "gate_flow": tuple(range(nrd, nrd + self.n_g)),
-        }
+        x_groups, u_groups = state_input_groups(self.n_r * self.d, self.n_p, self.n_g, "gate_flow")
         return x_names, u_names, x_groups, u_groups
 
     def ocp(self) -> OCP:

@@ -48,10 +48,6 @@ class CanalPlant(ProximityPlant):
             rho_a=model.numeric()["rho_a"], n_inputs=net.n_gates,
             columns=[f"true_level_{p}" for p in net.pool_names])
 
-    @property
-    def levels(self) -> np.ndarray:
-        return self.values
-
 
 class CanalEstimator(ProximityEstimator):
     """Mean levels by (4.9)+(3.4), variances by (4.12); yields the controller state."""

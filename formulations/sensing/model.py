@@ -33,7 +33,12 @@ import casadi as ca
 import numpy as np
 
 from formulations.canal import functions as fn
-from formulations.proximity_sensing import ProximityEstimator, ProximityPlant, as_vector
+from formulations.proximity_sensing import (
+    ProximityEstimator,
+    ProximityPlant,
+    as_vector,
+    state_input_groups,
+)
 from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP, ChanceConstraint
@@ -189,17 +194,9 @@ class SensingModel:
         s, spec = self.settings, self.spec
         w = np.asarray(spec.tracking, dtype=float)
         tracking = 0.5 * s.q_l * ca.sum1(ca.DM(w) * (self.xm - spec.reference) ** 2)
-        variance_distance = fn.variance_distance_cost(self.robots, points, self.v, s.q_v)
-        robot_effort = fn.quartic_effort(self.ur, s.r_r, self.n_r)
         process_effort = 0.5 * s.r_p * ca.sumsqr(self.up - spec.flow_nominal)
-        barrier = fn.level_barrier(self.xm, self.v, spec.upper, s)
-        return {
-            "tracking": ca.SX(tracking),
-            "variance_distance": ca.SX(variance_distance),
-            "robot_effort": ca.SX(robot_effort),
-            "gate_effort": ca.SX(process_effort),
-            "barrier": ca.SX(barrier),
-        }
+        return fn.stage_cost_terms(tracking, process_effort, self.robots, points, self.xm,
+                                   self.v, self.ur, self.n_r, spec.upper, s)
 
     # ------------------------------------------------------------------ OCP
     def names(self) -> tuple[list[str], list[str], dict, dict]:
@@ -210,16 +207,8 @@ class SensingModel:
         x_names = (pos + [f"{spec.kind}_{o}" for o in spec.outputs]
                    + [f"var_{o}" for o in spec.outputs])
         u_names = vel + [f"flow_{q}" for q in spec.flows]
-        nrd = self.n_r * self.d
-        x_groups = {
-            "robot_position": tuple(range(nrd)),
-            "level_mean": tuple(range(nrd, nrd + self.n_p)),
-            "level_variance": tuple(range(nrd + self.n_p, nrd + 2 * self.n_p)),
-        }
-        u_groups = {
-            "robot_velocity": tuple(range(nrd)),
-            spec.flow_group: tuple(range(nrd, nrd + self.n_u)),
-        }
+        x_groups, u_groups = state_input_groups(self.n_r * self.d, self.n_p, self.n_u,
+                                                spec.flow_group)
         return x_names, u_names, x_groups, u_groups
 
     def ocp(self) -> OCP:
