@@ -10,10 +10,16 @@ default corrector mode at a converged point without shift (one update, which
 finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
 times (several updates, occasional Ipopt re-solves) are in the run traces.
 
+Part 2 (``--closed-loop``) runs the default backend (single shooting, corrector
+mode, N = 30, k = 3) for ``--steps`` closed-loop steps on every thesis scenario
+(1D: Table 5.1, 2D: Table 5.2) and prints per-update and per-step medians, the
+updates per step and ‖F‖ — issue 4's "≤ 1 ms per update" is read off this table.
+
 Usage::
 
     python benchmarks/bench_cgmres.py [--N 20 30 50] [--k 5 10 20] [--reps 300]
                                       [--precondition riccati]
+    python benchmarks/bench_cgmres.py --closed-loop [--steps 60]
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import time
 import numpy as np
 
 from mpcbench import registry
+from mpcbench.closed_loop import run_closed_loop
 from mpcbench.transcription import Transcription
 from solvers.cgmres import CgmresSolver
 
@@ -51,13 +58,13 @@ def bench(N: int, k: int, variant: str, reps: int,
     p, dtau = problem.ocp.p_default, problem.ocp.dt
     if variant == "multiple":
         def f_eval():
-            s.residual_fn(st["U"], st["X"], st["Lam"], x0, p, dtau)
+            s.residual_call(st["U"], st["X"], st["Lam"], x0, p, dtau)
     else:
         def f_eval():
-            s.residual_fn(st["U"], x0, p, dtau)
+            s.residual_call(st["U"], x0, p, dtau)
 
     def update():
-        s.update_fn(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], dtau, dtau, s.opts.h,
+        s.update_call(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], dtau, dtau, s.opts.h,
                     s.zeta, s.Dt, 1.0)
 
     t_f = _median_time(f_eval, reps)
@@ -67,6 +74,28 @@ def bench(N: int, k: int, variant: str, reps: int,
             "ratio": t_u / ((k + 3) * t_f), "solve_us": 1e6 * t_solve}
 
 
+THESIS_SCENARIOS = {"1d": ["none", "1S", "2S", "1SA", "2SA"],
+                    "2d": ["none", "1S", "1SA", "2SA"]}
+
+
+def closed_loop_rows(steps: int, seed: int = 0) -> list[dict[str, float | str]]:
+    """Per-update time of the default backend in a short closed loop per scenario."""
+    rows: list[dict[str, float | str]] = []
+    for network, scenarios in THESIS_SCENARIOS.items():
+        for scenario in scenarios:
+            problem = registry.formulation("canal", network=network).build(scenario)
+            nlp = Transcription(problem.ocp)
+            s = CgmresSolver("single")
+            s.setup(nlp, {})
+            body = run_closed_loop(problem, s, nlp, seed=seed, steps=steps).iloc[1:]
+            rows.append({"network": network, "scenario": scenario,
+                         "update_ms": 1e3 * float(body["extra_update_time"].median()),
+                         "updates": float(body["extra_updates"].mean()),
+                         "step_ms": 1e3 * float(body["solve_time"].median()),
+                         "F_median": float(body["extra_F_norm"].median())})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--N", type=int, nargs="+", default=[20, 30, 50])
@@ -74,7 +103,18 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=["single", "multiple"])
     ap.add_argument("--reps", type=int, default=300)
     ap.add_argument("--precondition", default="riccati", choices=["riccati", "block", "none"])
+    ap.add_argument("--closed-loop", action="store_true",
+                    help="per-update time in a short closed loop on every thesis scenario")
+    ap.add_argument("--steps", type=int, default=60)
     args = ap.parse_args()
+    if args.closed_loop:
+        print("| network | scenario | update ms (median) | updates per step (mean) | "
+              "step ms (median) | ‖F‖ median |")
+        print("|---|---|---|---|---|---|")
+        for r in closed_loop_rows(args.steps):
+            print(f"| {r['network']} | {r['scenario']} | {r['update_ms']:.3f} | "
+                  f"{r['updates']:.2f} | {r['step_ms']:.2f} | {r['F_median']:.1e} |", flush=True)
+        return
     print("| variant | N | k | F eval (µs) | update (µs) | update/((k+3)F) | solve() (µs) |")
     print("|---|---|---|---|---|---|---|")
     for variant in args.variants:

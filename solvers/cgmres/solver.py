@@ -98,6 +98,7 @@ import numpy as np
 
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import ConfigError
+from mpcbench.fastcall import FastCall
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 from solvers.cgmres.problem import Augmentation, augmented_ocp
@@ -251,6 +252,8 @@ class CgmresSolver:
         if compiled:
             funs = compile_functions(funs, tag)
         self.update_fn, self.residual_fn, self.rollout_fn = funs
+        # the closed loop calls these through bound buffers (no DM conversion)
+        self.update_call, self.residual_call, self.rollout_call = (FastCall(f) for f in funs)
         self._ipopt = None
         self._state = None
 
@@ -267,10 +270,11 @@ class CgmresSolver:
     def _call(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray, zeta: float, Dt: float,
               xdot_on: float, t: float) -> dict[str, np.ndarray]:
         h = self.opts.h
-        out = self.update_fn(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], self._dtau(t),
-                             self._dtau(t + h * xdot_on), h, zeta, Dt, xdot_on)
+        out = self.update_call.arrays(st["U"], st["X"], st["Lam"], x0, p, st["Udot"],
+                                      self._dtau(t), self._dtau(t + h * xdot_on), h, zeta, Dt,
+                                      xdot_on)
         names = ("U", "Udot", "X", "Lam", "Xb", "Lb", "F_norm", "Fu_norm", "res", "cost")
-        res = dict(zip(names, (np.asarray(o) for o in out), strict=True))
+        res = dict(zip(names, out, strict=True))
         for key in names[6:]:
             res[key] = float(res[key].item())
         return res
@@ -289,7 +293,7 @@ class CgmresSolver:
 
     def _state_from(self, U: np.ndarray, x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
         Ub = self._unknowns(U)
-        _, X, Lam = (np.asarray(o) for o in self.rollout_fn(Ub, x0, p, self._dtau(0.0)))
+        _, X, Lam = self.rollout_call.arrays(Ub, x0, p, self._dtau(0.0))
         return {"U": Ub, "X": X, "Lam": Lam, "Udot": np.zeros_like(Ub), "t": 0.0, "fresh": True}
 
     def _keep_branch(self, U: np.ndarray) -> np.ndarray:
@@ -312,12 +316,11 @@ class CgmresSolver:
         """``(‖F‖, X, Λ, ‖H_ū‖)`` of the unknowns ``st`` at state ``x0``."""
         dtau = self._dtau(st["t"])
         if self.multiple:
-            Fu, E, R = (np.asarray(o) for o in self.residual_fn(st["U"], st["X"], st["Lam"],
-                                                                 x0, p, dtau))
+            Fu, E, R = self.residual_call.arrays(st["U"], st["X"], st["Lam"], x0, p, dtau)
             fu = float(np.linalg.norm(Fu))
             return (float(np.sqrt(fu**2 + np.sum(E**2) + np.sum(R**2))), st["X"], st["Lam"],
                     fu)
-        Fu, X, Lam = (np.asarray(o) for o in self.residual_fn(st["U"], x0, p, dtau))
+        Fu, X, Lam = self.residual_call.arrays(st["U"], x0, p, dtau)
         fu = float(np.linalg.norm(Fu))
         return fu, X, Lam, fu
 

@@ -1,11 +1,8 @@
 """Fast evaluation of the common NLP's compiled functions at one primal-dual point.
 
-CasADi's ordinary call converts every argument and result to ``DM``; for the
-small, frequent calls of an SQP step that conversion costs several times the
-evaluation itself. :class:`FastCall` binds NumPy buffers once through
-``Function.buffer()`` (zero-copy); results are the *nonzeros* of each output in
-CasADi's compressed-column order, which is SciPy's CSC order, so sparse matrices
-are rebuilt on fixed patterns without any index work.
+Every call goes through :class:`mpcbench.fastcall.FastCall` (NumPy buffers bound
+once, no ``DM`` conversion); Jacobian and Hessian nonzeros arrive in SciPy's CSC
+order, so sparse matrices are rebuilt on fixed patterns without any index work.
 """
 
 from __future__ import annotations
@@ -16,43 +13,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from mpcbench.fastcall import FastCall
 from mpcbench.transcription import Transcription
-
-
-class FastCall:
-    """A CasADi function bound to fixed NumPy input and output buffers.
-
-    Parameters
-    ----------
-    fn
-        The function; inputs are dense vectors, outputs any sparsity.
-    """
-
-    def __init__(self, fn: ca.Function):
-        self.fn = fn
-        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self.out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        try:
-            self._buf, self._trigger = fn.buffer()
-            for i, a in enumerate(self.args):
-                self._buf.set_arg(i, memoryview(a))
-            for i, o in enumerate(self.out):
-                self._buf.set_res(i, memoryview(o))
-        except (AttributeError, RuntimeError):  # older CasADi: plain calls
-            self._buf = None
-
-    def __call__(self, *inputs: np.ndarray | float) -> list[np.ndarray]:
-        """Evaluate; returns the (reused) output buffers — copy what you keep."""
-        for buf, val in zip(self.args, inputs, strict=True):
-            buf[:] = val
-        if self._buf is not None:
-            self._trigger()
-        else:
-            res = self.fn(*self.args)
-            res = res if isinstance(res, (list, tuple)) else [res]
-            for o, r in zip(self.out, res, strict=True):
-                o[:] = np.asarray(r.nonzeros() if hasattr(r, "nonzeros") else r).reshape(-1)
-        return self.out
 
 
 def csc_pattern(sps: ca.Sparsity) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
