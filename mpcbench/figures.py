@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mpcbench.metrics import true_columns  # noqa: E402
 from mpcbench.results import ResultsStore  # noqa: E402
 
 
@@ -38,14 +39,14 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
         ax["robots"].text(0.5, 0.5, "no robot", ha="center", va="center",
                           transform=ax["robots"].transAxes)
     ax["robots"].set_ylabel("robot position")
+    true_cols = true_columns(names, tr)
+    means, variances = (_state_columns(meta, g) for g in ("level_mean", "level_variance"))
     for i, n in enumerate(names):
-        ax["levels"].plot(t, tr[f"true_level_{n}"], color=colors[i], lw=0.8, label=n)
-        est = f"state_level_{n}"
-        if est in tr:
-            ax["levels"].plot(t, tr[est], color=colors[i], lw=0.6, ls=":")
-        var = f"state_var_{n}"
-        if var in tr:
-            ax["variances"].plot(t, tr[var], color=colors[i], lw=0.8, label=n)
+        ax["levels"].plot(t, tr[true_cols[i]], color=colors[i], lw=0.8, label=n)
+        if i < len(means):
+            ax["levels"].plot(t, tr[means[i]], color=colors[i], lw=0.6, ls=":")
+        if i < len(variances):
+            ax["variances"].plot(t, tr[variances[i]], color=colors[i], lw=0.8, label=n)
     ax["levels"].axhline(ref.mean(), color="green", ls="--", lw=1, label="reference")
     ax["levels"].axhline(upper.mean(), color="red", ls="--", lw=1, label="limit")
     ax["levels"].set_ylabel("level (true —,\nestimate ···)")
@@ -87,6 +88,12 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     return out
 
 
+def _state_columns(meta: dict, group: str) -> list[str]:
+    """Trace columns of the states in ``group`` (e.g. the predicted means), in order."""
+    names = meta["state_names"]
+    return [f"state_{names[i]}" for i in meta.get("state_groups", {}).get(group, [])]
+
+
 def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> Path:
     """True levels and robot positions over many runs: median and min–max band (Figs 5.5–5.8)."""
     metas = [store.meta(r) for r in run_ids]
@@ -108,9 +115,10 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
                         lw=0, label=f"{label} min–max")
         ax.plot(t, np.median(data, axis=0), color=color, lw=0.8, label=f"{label} median")
 
+    true_cols = true_columns(names, traces[0])
     for i, n in enumerate(names):
         ax = axes[i]
-        band(ax, f"true_level_{n}", "tab:orange", "true level")
+        band(ax, true_cols[i], "tab:orange", "true value")
         ax.axhline(ref[i], color="green", ls="--", lw=0.8)
         ax.axhline(upper[i], color="red", ls="--", lw=0.8)
         ax.set_ylabel(n, rotation=0, labelpad=14)

@@ -12,6 +12,8 @@ travel distance, solve-time p50/p95/max, deadline misses, failures.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pandas as pd
 
@@ -20,8 +22,13 @@ from mpcbench.problem import MetricSpec
 
 def output_columns(spec: MetricSpec, trace: pd.DataFrame) -> list[str]:
     """Trace columns holding the true outputs, in ``spec.names`` order."""
+    return true_columns(spec.names, trace)
+
+
+def true_columns(names: Sequence[str], trace: pd.DataFrame) -> list[str]:
+    """Trace columns ``true_<kind>_<name>`` holding the true outputs, in ``names`` order."""
     cols = []
-    for name in spec.names:
+    for name in names:
         matches = [c for c in trace.columns if c.startswith("true_") and c.endswith(f"_{name}")]
         if len(matches) != 1:
             raise KeyError(f"trace has no unique true-value column for output {name!r}")

@@ -12,6 +12,7 @@ _CHOICES = {
     "convexify": ("riccati", "clip", "mirror"),
     "globalization": ("merit", "none"),
     "preset": ("accurate", "mpc"),
+    "penalty_update": ("powell", "monotone"),
 }
 
 _FLOATS = ("tol", "acceptable_tol", "regularization", "regularization_min", "armijo",
@@ -76,8 +77,16 @@ class SqpOptions:
         ``nonmonotone`` iterates (``1``: monotone). Lets full steps through where
         the nonlinear dynamics would make the monotone test cut them (Maratos).
     penalty_margin
-        The penalty is kept at ``ν >= (1 + margin) ‖λ_QP‖_∞`` (never decreased within
-        one solve), which makes the SQP step a descent direction of ``φ``.
+        The penalty is kept at ``ν >= (1 + margin) ‖λ_QP‖_∞``, which makes the SQP
+        step a descent direction of ``φ``.
+    penalty_update
+        ``"powell"`` (default): ``ν ← max(ν̂, (ν + ν̂)/2)`` with ``ν̂ = (1 + margin)
+        ‖λ_QP‖_∞`` (Powell's rule, Nocedal & Wright §18.3), so a penalty driven up by
+        the huge multipliers of a poor cold start decays again once the iterates
+        improve; ``"monotone"``: ``ν ← max(ν, ν̂)``, never decreased within one
+        solve. On the field formulation's cold start the monotone penalty reaches
+        ~6e6 and cuts every step to α ≈ 0.004 (219 / >400 iterations); with
+        Powell's rule the same starts converge in 33–51 iterations.
     fast_path
         For ``osqp`` and ``clarabel``: set the QP solver up once on the fixed
         sparsity pattern and update its data in place; ``False`` goes through
@@ -127,6 +136,7 @@ class SqpOptions:
     backtrack: float = 0.5
     min_step: float = 1e-8
     penalty_margin: float = 0.1
+    penalty_update: str = "powell"
     nonmonotone: int = 4
     fast_path: bool = True
     accept_inexact_qp: bool = True

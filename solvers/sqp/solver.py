@@ -27,6 +27,14 @@ it), solve the QP, take the full step. Both phases are timed
 factorised) in the preparation phase, so the feedback only updates the bounds.
 A cold start runs the full SQP once (``rti_initial_sqp``).
 
+**After a failed solve** (iteration limit, QP failure) neither variant starts
+over cold: the next solve keeps the multipliers the failed one started from
+(shifted once more, like the closed loop's guess), and where the closed loop has
+no plan to offer (no solve has succeeded yet) it continues from the failed
+solve's last iterate. So an unconverged cold start spends its iterations over
+several steps instead of repeating them, and SQP-RTI keeps iterating in real
+time instead of falling back to the cold full SQP step after step.
+
 Extras per solve: ``t_linearize``, ``t_qp_build``, ``t_qp_solve``,
 ``t_globalize``, ``t_total`` (s), ``qp_iterations`` (summed over the QPs),
 ``kkt_*`` residuals and ``qp_failures``.
@@ -97,6 +105,8 @@ class SqpSolver:
         self.variant = variant
         self.name = f"{self.family}:{variant}"
         self._last: dict[str, np.ndarray] | None = None
+        self._resume: dict[str, np.ndarray] | None = None
+        self._start_lams: dict[str, np.ndarray] | None = None
 
     @classmethod
     def available_variants(cls) -> list[str]:
@@ -159,24 +169,36 @@ class SqpSolver:
         factorisations between calls; a run that reused them would depend on the
         runs before it (``tests/test_reset.py``).
         """
-        self._last = None
+        self._last = self._resume = self._start_lams = None
         self.qp_backend.reset()
 
     # ----------------------------------------------------------------- pieces
     def _start(self, x0: np.ndarray, guess: Solution | None, set_x0: bool
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Primal start (inside the bounds) and shifted multipliers; ``True`` if warm."""
+        """Primal start (inside the bounds) and shifted multipliers; ``True`` if warm.
+
+        Without a guess, the last iterate of a failed solve (if any) is the start.
+        """
         nlp = self.nlp
-        g = guess if guess is not None else nlp.initial_guess(x0)
-        w = np.clip(nlp.pack(g.X, g.U), nlp.lbw, nlp.ubw)
+        last = self._last
+        if guess is None and self._resume is not None:
+            w = nlp.shift_w(self._resume["w"])
+            last = self._resume
+        else:
+            g = guess if guess is not None else nlp.initial_guess(x0)
+            w = nlp.pack(g.X, g.U)
+        w = np.clip(w, nlp.lbw, nlp.ubw)
         if set_x0:
             w[: nlp.nx] = x0
-        warm = self.opts.warm_start and guess is not None and self._last is not None
+        warm = self.opts.warm_start and last is not None and (
+            guess is not None or last is self._resume)
         if warm:
-            lam_g = nlp.shift_lam_g(self._last["lam_g"])
-            lam_w = nlp.shift_w(self._last["lam_w"])
+            lam_g = nlp.shift_lam_g(last["lam_g"])
+            lam_w = nlp.shift_w(last["lam_w"])
+            self._start_lams = {"lam_g": lam_g, "lam_w": lam_w}
         else:
             lam_g, lam_w = np.zeros(nlp.ng), np.zeros(nlp.n_w)
+            self._start_lams = None
         return w, lam_g, lam_w, warm
 
     def _kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
@@ -268,10 +290,15 @@ class SqpSolver:
     def _solution(self, w, lam_g, lam_w, status, iters, t0, timers, extras, cost=None):
         nlp = self.nlp
         X, U = nlp.unpack(w)
-        if status.ok and np.all(np.isfinite(w)):
+        finite = bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam_g))
+                      and np.all(np.isfinite(lam_w)))
+        if status.ok and finite:
             self._last = {"lam_g": lam_g.copy(), "lam_w": lam_w.copy()}
-        else:
-            self._last = None
+            self._resume = None
+        else:  # keep going from here next time, never from scratch (module docstring)
+            self._last = self._start_lams
+            self._resume = ({"w": w.copy(), "lam_g": lam_g.copy(), "lam_w": lam_w.copy()}
+                            if finite else None)
         total = time.perf_counter() - t0
         extras = {**timers, **extras, "t_total": total}
         return Solution(X=X, U=U, status=status, iterations=iters, solve_time=total,
@@ -347,8 +374,9 @@ class SqpSolver:
             tc = time.perf_counter()
             alpha, ok = 1.0, True
             if o.globalization == "merit":
-                nu = max(nu, (1.0 + o.penalty_margin) * float(np.max(np.abs(res.lam_g),
-                                                                     initial=0.0)))
+                need = (1.0 + o.penalty_margin) * float(np.max(np.abs(res.lam_g), initial=0.0))
+                nu = max(need, 0.5 * (nu + need)) if o.penalty_update == "powell" \
+                    else max(nu, need)
                 alpha, ok = self._line_search(w, par, lin, res.d, nu,
                                               res.status == QpStatus.SOLVED)
             timers["t_globalize"] += time.perf_counter() - tc
