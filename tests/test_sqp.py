@@ -34,7 +34,7 @@ from mpcbench.transcription import Transcription
 from solvers.sqp import SqpRtiSolver, SqpSolver
 from solvers.sqp.evaluator import NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier, lower_to_dense
-from solvers.sqp.qp import QpData, QpsolversBackend, QpStatus
+from solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")
 CLARABEL_TIGHT = {"tol_feas": 1e-12, "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12}
@@ -374,6 +374,62 @@ def test_a_qp_the_first_solver_cannot_solve_goes_to_the_fallback():
     assert run_closed_loop(prob, s, tr, seed=2, steps=4)["fallback"].iloc[1:].all()
     with pytest.raises(ConfigError, match="qp_fallback 'nosuch' is not installed"):
         registry.solver("sqp-rti:osqp").setup(tr, {"qp_fallback": "nosuch"})
+
+
+@pytest.fixture(scope="module")
+def field_cold():
+    """The field formulation's cold start: a poor guess with huge first multipliers."""
+    prob = registry.formulation("field").build("fixed")
+    tr = Transcription(prob.ocp)
+    return tr, np.asarray(prob.estimator.reset(prob.plant), dtype=float)
+
+
+def test_powell_penalty_converges_from_the_field_cold_start(field_cold):
+    """The monotone ℓ1 penalty stays at the cold start's ~1e6 multipliers and cuts every
+    step (no convergence in 50 iterations); Powell's rule lets it decay."""
+    tr, x0 = field_cold
+    result = {}
+    for rule in ("powell", "monotone"):
+        s = SqpSolver("osqp")
+        s.setup(tr, {"preset": "mpc", "penalty_update": rule})
+        result[rule] = s.solve(x0, None, None)
+    assert result["powell"].status == Status.SUCCESS
+    assert result["powell"].extras["penalty"] < 1e3
+    assert result["monotone"].status == Status.MAX_ITER
+    assert result["monotone"].extras["penalty"] > 1e5
+
+
+def test_a_failed_solve_is_continued_not_restarted(field_cold):
+    """With no plan to start from, each solve resumes the last failed iterate, so an
+    iteration limit below what the cold start needs is spread over a few calls."""
+    tr, x0 = field_cold
+    s = SqpSolver("osqp")
+    s.setup(tr, {"preset": "mpc", "max_iter": 12})
+    statuses = [s.solve(x0, None, None).status for _ in range(6)]
+    assert statuses[0] == Status.MAX_ITER
+    assert Status.SUCCESS in statuses
+    s.reset()  # a new run starts cold again
+    assert s.solve(x0, None, None).status == Status.MAX_ITER
+
+
+def test_rti_keeps_iterating_after_a_failed_qp(small):
+    """A failed RTI step is followed by RTI steps (shifted multipliers kept), not by
+    the cold full SQP of a first call."""
+    _, tr, states, _ = small
+    s = SqpRtiSolver("osqp")
+    s.setup(tr, {"preset": "mpc", "qp_fallback": None})
+    sol = s.solve(states[0], None, None)
+    assert sol.extras.get("rti_initial_sqp") == 1.0
+    good = sol.shifted()
+    real_solve = s.qp_backend.solve
+    n, m = tr.n_w, tr.ng
+    s.qp_backend.solve = lambda *a, **k: QpResult(np.zeros(n), np.zeros(m), np.zeros(n),
+                                                  QpStatus.FAILED, message="injected")
+    assert not s.solve(states[0], None, good).status.ok
+    s.qp_backend.solve = real_solve
+    nxt = s.solve(states[0], None, good.shifted())
+    assert nxt.status.ok and nxt.iterations == 1
+    assert "rti_initial_sqp" not in nxt.extras
 
 
 def test_infeasible_qp_is_reported_not_raised(small):
