@@ -79,7 +79,8 @@ class ProximityPlant:
 
     def applied_flows(self, u: np.ndarray) -> np.ndarray:
         """Process inputs that take effect under ``u`` (3.6): ``ρ_a(x_r) ⊙ u_p``."""
-        return as_vector(self.rho_a(self.robots)) * u[self.n_robot:]
+        rho = as_vector(self.rho_a(self.robots))
+        return rho * u[self.n_robot : self.n_robot + rho.size]
 
     def step(self, u: np.ndarray, dt: float, rng: np.random.Generator) -> None:
         flows = self.applied_flows(u)
@@ -131,7 +132,8 @@ class ProximityEstimator:
         if self.perfect:
             self.mean = plant.outputs()
         else:
-            flows = as_vector(self.rho_a(before)) * u[self.n_robot:]
+            rho = as_vector(self.rho_a(before))
+            flows = rho * u[self.n_robot : self.n_robot + rho.size]
             self.mean = self.mean + dt * self.drift(self.mean, flows)
             gain = 1.0 - np.exp(-as_vector(self.rho_m(plant.robots)) * dt / self.T_obs)
             self.mean = self.mean + gain * (plant.outputs() - self.mean)

@@ -8,8 +8,12 @@ solvers such as fatrop need)::
 with the initial state a parameter ``x̂_0`` and the constraints, also stage-wise::
 
     x_0 - x̂_0 = 0
-    g(x_k, u_k, p) <= 0                       (path inequalities, if any)
     x_{k+1} - F(x_k, u_k, p) = 0              k = 0..N-1
+    g(x_k, u_k, p) <= 0                       (path inequalities, if any)
+
+(each stage's gap before its path inequalities: fatrop's structure detection takes
+a row in which an input appears for the first time to be a gap, so ``g`` must not
+come first when it involves an input that no gap has used yet).
 
 ``F`` is one explicit Euler step ``x + Δτ f(x, u, p)`` (the discretisation of the
 thesis and of C/GMRES) or, as an option, one classical RK4 step. The objective is
@@ -121,7 +125,7 @@ class Transcription:
         lam = np.asarray(lam_g, dtype=float).reshape(-1)
         blk = self.ocp.ng + self.nx
         body = lam[self.nx :].reshape(self.N, blk)
-        head = body[0, self.ocp.ng :]
+        head = body[0, : self.nx]
         body = np.vstack([body[1:], body[-1:]])
         return np.concatenate([head, body.reshape(-1)])
 
@@ -154,10 +158,10 @@ class Transcription:
         blocks = [gaps]
         if ocp.ng:
             g_fun = ca.Function("stage_g", [ocp.x, ocp.u, ocp.p], [ocp.g])
-            blocks = [g_fun.map(N)(Xs, Us, p), gaps]
+            blocks = [gaps, g_fun.map(N)(Xs, Us, p)]
         cost = ocp.dt * ca.sum2(l_fun.map(N)(Xs, Us, p)) + lT_fun(w[N * ns :], p)
         cons = ca.vertcat(Xs[:, 0] - x0_hat, ca.reshape(ca.vertcat(*blocks), -1, 1))
-        block_lb = np.concatenate([np.full(ocp.ng, -np.inf), np.zeros(nx)])
+        block_lb = np.concatenate([np.zeros(nx), np.full(ocp.ng, -np.inf)])
         block_ub = np.zeros(ocp.ng + nx)
         self.w = w
         self.params = ca.vertcat(x0_hat, p)

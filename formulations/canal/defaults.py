@@ -47,6 +47,10 @@ class CanalSettings:
     # --- chance constraint (4.29)-(4.31)
     theta: float = 0.8  # joint satisfaction probability
     barrier_delta: float = 0.01  # relaxed-barrier threshold
+    #: "joint": the barrier on Π p_i in the stage cost (4.30)-(4.31), as in the
+    #: thesis; "lifted": the same constraint with s = log Π p_i as an extra input
+    #: and the path inequality s <= Σ log p_i (sparse Hessian; not for cgmres)
+    chance_form: str = "joint"
     # --- measurement and actuation (3.3)-(3.6)
     L: float = 0.25  # proximity length: rho = 0.1 at 2.5 (a neighbour pool)
     T_obs: float = 5.0  # measurement time constant (3.4), s
@@ -69,6 +73,9 @@ class CanalSettings:
             raise ConfigError(f"canal setting 'theta' must be in (0, 1), got {self.theta}")
         if not (isinstance(self.N, int) and self.N >= 1):
             raise ConfigError(f"canal setting 'N' must be an integer >= 1, got {self.N!r}")
+        if self.chance_form not in ("joint", "lifted"):
+            raise ConfigError(f"canal setting 'chance_form' must be 'joint' or 'lifted', "
+                              f"got {self.chance_form!r}")
         if self.alpha <= 0 or self.alpha >= 1:
             raise ConfigError(f"canal setting 'alpha' must be in (0, 1), got {self.alpha}")
 
@@ -82,7 +89,8 @@ class CanalSettings:
             raise ConfigError(
                 f"unknown canal setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
             )
-        cast = {k: (int(v) if k == "N" else float(v)) for k, v in overrides.items()}
+        cast = {k: (int(v) if k == "N" else str(v) if k == "chance_form" else float(v))
+                for k, v in overrides.items()}
         return replace(self, **cast)
 
     def as_dict(self) -> dict[str, Any]:

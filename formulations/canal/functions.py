@@ -103,6 +103,11 @@ def satisfaction_probability(mean, variance, x_max: float, floor: float):
     return 0.5 * (1.0 + ca.erf((x_max - mean) / ca.sqrt(2.0 * sigma2)))
 
 
+def log_satisfaction_probability(mean, variance, x_max: float, floor: float):
+    """``log p_i`` of (4.29), kept finite where ``p_i`` underflows (about 8σ past the limit)."""
+    return ca.log(satisfaction_probability(mean, variance, x_max, floor) + 1e-300)
+
+
 def relaxed_log(z, delta: float):
     """``log z`` for ``z ≥ δ``, extended below δ by its second-order Taylor polynomial.
 
@@ -121,6 +126,28 @@ def chance_barrier(probabilities: Sequence, theta: float, gamma: float, delta: f
     for p_i in probabilities:
         prod = prod * p_i
     return -gamma * relaxed_log(prod - theta, delta)
+
+
+def lifted_chance_barrier(log_joint, theta: float, gamma: float, delta: float):
+    """Barrier (4.31) on a lifted ``s`` standing for ``log Π_i p_i``: ``−γ log(eˢ − θ)``, relaxed.
+
+    With the path inequality of :func:`lifted_chance_constraint` (``s ≤ Σ log p_i``)
+    this is the joint barrier (4.30)–(4.31) exactly: the barrier decreases
+    strictly in ``s``, so at every optimum the inequality is active. The point of
+    the lifting is the Hessian: the joint barrier's is a dense rank-one-plus-
+    diagonal block in all level and variance states, the lifted one's is one
+    entry in ``s`` plus the multiplier times the per-pool 2×2 blocks of
+    ``Σ log p_i``.
+    """
+    return -gamma * relaxed_log(ca.exp(log_joint) - theta, delta)
+
+
+def lifted_chance_constraint(log_joint, means, variances, x_max: Sequence[float],
+                             floor: float) -> ca.SX:
+    """Path inequality ``s − Σ_i log p_i ≤ 0`` of the lifted chance constraint (4.30)."""
+    logs = [log_satisfaction_probability(means[i], variances[i], float(x_max[i]), floor)
+            for i in range(len(x_max))]
+    return log_joint - sum(logs, ca.SX(0))
 
 
 def variance_distance_cost(robots: Sequence, points, variances, q_v: float):
@@ -153,20 +180,24 @@ def level_barrier(means, variances, x_max: Sequence[float], settings) -> ca.SX:
 
 
 def stage_cost_terms(tracking, process_effort, robots: Sequence, points, means, variances,
-                     robot_inputs, n_robots: int, x_max: Sequence[float], settings
-                     ) -> dict[str, ca.SX]:
+                     robot_inputs, n_robots: int, x_max: Sequence[float], settings,
+                     log_joint=None) -> dict[str, ca.SX]:
     """The five named terms of the stage cost (4.35), shared by every formulation family.
 
     A family builds its own ``tracking`` and ``process_effort`` (gate) terms; the
     variance-distance term, the quartic robot effort and the chance-constraint
     barrier are the same for all. ``settings`` provides ``q_v``, ``r_r`` and the
-    barrier's numbers (:func:`level_barrier`).
+    barrier's numbers (:func:`level_barrier`). With ``log_joint`` (the lifted
+    variable ``s``) the barrier is :func:`lifted_chance_barrier` instead.
     """
+    barrier = (level_barrier(means, variances, x_max, settings) if log_joint is None
+               else lifted_chance_barrier(log_joint, settings.theta, settings.gamma,
+                                          settings.barrier_delta))
     return {
         "tracking": ca.SX(tracking),
         "variance_distance": ca.SX(variance_distance_cost(robots, points, variances,
                                                           settings.q_v)),
         "robot_effort": ca.SX(quartic_effort(robot_inputs, settings.r_r, n_robots)),
         "gate_effort": ca.SX(process_effort),
-        "barrier": ca.SX(level_barrier(means, variances, x_max, settings)),
+        "barrier": ca.SX(barrier),
     }

@@ -115,7 +115,10 @@ class CanalModel:
         u_sigma = fn.smooth_sign(self.v, s.v_min, s.eps) * self.P  # (4.13)
         v_dot = self.sigma2_w + s.b_sigma * u_sigma  # (4.12)
         self.x = ca.vertcat(self.xr, self.xm, self.v)
-        self.u = ca.vertcat(self.ur, self.up)
+        #: the lifted chance constraint's s = log Π p_i (an input), or None (joint form)
+        self.log_joint = ca.SX.sym("log_joint") if s.chance_form == "lifted" else None
+        lift = [self.log_joint] if self.log_joint is not None else []
+        self.u = ca.vertcat(self.ur, self.up, *lift)
         self.f = ca.vertcat(self.ur, xm_dot, v_dot)
         self.cost_terms = self._cost()
 
@@ -128,7 +131,15 @@ class CanalModel:
         tracking = 0.5 * s.q_l * ca.sumsqr(self.xm - ref)
         gate_effort = 0.5 * s.r_p * ca.sumsqr(self.up)
         return fn.stage_cost_terms(tracking, gate_effort, self.robots, meas, self.xm, self.v,
-                                   self.ur, self.n_r, x_max, s)
+                                   self.ur, self.n_r, x_max, s, log_joint=self.log_joint)
+
+    def path_inequalities(self) -> ca.SX:
+        """``s − Σ log p_i ≤ 0`` in the lifted form, none in the joint form."""
+        if self.log_joint is None:
+            return ca.SX(0, 1)
+        s = self.settings
+        return fn.lifted_chance_constraint(self.log_joint, self.xm, self.v,
+                                           self.network.pool_array("max"), s.variance_floor)
 
     # ------------------------------------------------------------------ OCP
     def names(self) -> tuple[list[str], list[str], dict, dict]:
@@ -139,6 +150,9 @@ class CanalModel:
         x_names = robot_pos + [f"level_{p}" for p in pools] + [f"var_{p}" for p in pools]
         u_names = robot_vel + [f"flow_{g}" for g in self.network.gate_names]
         x_groups, u_groups = state_input_groups(self.n_r * self.d, self.n_p, self.n_g, "gate_flow")
+        if self.log_joint is not None:
+            u_names.append("log_joint_probability")
+            u_groups["chance_lift"] = (len(u_names) - 1,)
         return x_names, u_names, x_groups, u_groups
 
     def ocp(self) -> OCP:
@@ -149,13 +163,16 @@ class CanalModel:
         x_ub = np.concatenate([np.tile(hi, self.n_r), inf, inf])
         f_lo, f_hi = net.flow_bounds
         speed = np.full(self.n_r * self.d, s.robot_speed)
+        lift = 1 if self.log_joint is not None else 0  # s in (-inf, 0]: log of a probability
         x_names, u_names, x_groups, u_groups = self.names()
         return OCP(
             x=self.x, u=self.u, p=ca.SX(0, 1), f=self.f,
             l=sum(self.cost_terms.values(), ca.SX(0)),
             l_terminal=ca.SX(0),  # (4.34): no terminal cost
             x_lb=x_lb, x_ub=x_ub,
-            u_lb=np.concatenate([-speed, f_lo]), u_ub=np.concatenate([speed, f_hi]),
+            u_lb=np.concatenate([-speed, f_lo, np.full(lift, -np.inf)]),
+            u_ub=np.concatenate([speed, f_hi, np.zeros(lift)]),
+            g=self.path_inequalities(),
             horizon=s.N * s.dt, N=s.N,
             state_names=tuple(x_names), input_names=tuple(u_names),
             state_groups=x_groups, input_groups=u_groups,

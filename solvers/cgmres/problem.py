@@ -91,6 +91,11 @@ class Augmentation:
     @classmethod
     def of(cls, ocp: OCP, r_v: float, gamma_x: float, margin: float,
            delta: float) -> Augmentation:
+        if ocp.ng:
+            raise ConfigError(
+                f"cgmres: OCP {ocp.name!r} has path inequalities g(x, u, p) <= 0, which "
+                "C/GMRES does not support; use a form of the problem without them (the "
+                "canal's default chance_form='joint' keeps the chance constraint in the cost)")
         lo, hi = np.asarray(ocp.u_lb), np.asarray(ocp.u_ub)
         one_sided = [ocp.input_names[i] for i in range(ocp.nu)
                      if np.isfinite(lo[i]) != np.isfinite(hi[i])]
@@ -99,8 +104,6 @@ class Augmentation:
                 "cgmres: dummy inputs need two-sided input bounds; one-sided bound on "
                 + ", ".join(one_sided)
             )
-        if ocp.ng:
-            raise ConfigError("cgmres: path inequalities g(x, u, p) <= 0 are not supported")
         bounded = tuple(int(i) for i in np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)))
         xl = tuple(int(i) for i in np.flatnonzero(np.isfinite(ocp.x_lb)))
         xh = tuple(int(i) for i in np.flatnonzero(np.isfinite(ocp.x_ub)))

@@ -94,11 +94,11 @@ class RiccatiConvexifier:
         if np.any(ks != kc):
             raise StructureError("the Hessian couples different stages")
         self.h_stage, self.h_i, self.h_j = ks, hr - ks * ns, hc - kc * ns
-        # ---- dynamics rows of J: row nx + k (n_path + nx) + n_path + i, -> G_k[i, j]
+        # ---- dynamics rows of J: row nx + k (nx + n_path) + i, -> G_k[i, j]
         jr, jc = _csc_coords(jac_sparsity)
         self.n_jnz = jr.size
         blk = n_path + nx
-        dyn = (jr >= nx) & ((jr - nx) % blk >= n_path)
+        dyn = (jr >= nx) & ((jr - nx) % blk < nx)
         k_row = (jr - nx) // blk
         col_stage = jc // ns
         in_stage = dyn & (col_stage == k_row)
@@ -107,9 +107,9 @@ class RiccatiConvexifier:
             raise StructureError("a dynamics row touches more than (x_k, u_k, x_k+1)")
         self.j_sel = np.flatnonzero(in_stage)
         self.j_stage = k_row[in_stage]
-        self.j_i = ((jr - nx) % blk - n_path)[in_stage]
+        self.j_i = ((jr - nx) % blk)[in_stage]
         self.j_j = (jc - col_stage * ns)[in_stage]
-        self.dyn_rows = (nx + np.arange(N)[:, None] * blk + n_path + np.arange(nx)).reshape(-1)
+        self.dyn_rows = (nx + np.arange(N)[:, None] * blk + np.arange(nx)).reshape(-1)
         # ---- fixed upper-triangular pattern of P̃: dense stage blocks + terminal block
         iu, ju = np.triu_indices(ns)
         r_all = (np.arange(N)[:, None] * ns + iu).reshape(-1)
