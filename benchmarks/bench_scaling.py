@@ -1,28 +1,34 @@
 """Per-step solve time of every backend as the canal network grows.
 
     python benchmarks/bench_scaling.py [--pools 7 15 30 60] [--robots 1 2 4] [--steps 15]
+                                       [--forms joint lifted]
 
 Chain networks (`formulations.canal.network.chain_network`) with the default settings
 (N = 30); each backend runs a short closed loop from the same state and seed; the
 median per-step time (first step excluded) is reported, and the growth exponent
-``b`` of ``time ≈ a · n_pools^b`` is fitted by least squares on log-log axes. The
-setup time (transcription, code generation and gcc, on a network's first use) is
-printed per row on stderr. Large networks compile faster with
+``b`` of ``time ≈ a · n_pools^b`` is fitted by least squares on log-log axes. Each
+backend runs both statements of the chance constraint (``--forms``): the thesis'
+``joint`` barrier, whose stage Hessian is dense in all level and variance states,
+and the ``lifted`` one (sparse; not for C/GMRES, which takes no path
+inequalities — that row says so). A first table gives the stage Hessian's
+nonzeros per form. The setup time (transcription, code generation and gcc, on a
+network's first use) is a column. Large networks compile faster with
 ``MPCBENCH_CFLAGS="-O1 -fPIC -shared"`` (the flags are part of the cache key).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
+import casadi as ca
 import numpy as np
 
 from formulations.canal import CanalFormulation
 from formulations.canal.network import Network, chain_network
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.errors import ConfigError
 from mpcbench.transcription import Transcription
 
 #: every backend, with the options the studies use for it
@@ -33,10 +39,23 @@ SOLVERS: dict[str, dict] = {
 }
 
 
-def step_time(name: str, pools: int, robots: int, steps: int) -> tuple[float, float]:
-    """Median per-step solve time and the setup time (transcription, codegen, compile)."""
+def _problem(pools: int, robots: int, form: str):
     net = Network.from_dict(chain_network(pools, robots))
-    problem = CanalFormulation(net).build(f"{robots}S")
+    return CanalFormulation(net, settings={"chance_form": form}).build(f"{robots}S")
+
+
+def stage_hessian_nnz(pools: int, form: str) -> int:
+    """Nonzeros of the lower triangle of one stage's Lagrangian Hessian (one robot)."""
+    ocp = _problem(pools, 1, form).ocp
+    lam = ca.SX.sym("lam", ocp.ng)
+    lagrangian = ocp.l + (ca.dot(lam, ocp.g) if ocp.ng else 0)
+    return int(ca.tril(ca.hessian(lagrangian, ca.vertcat(ocp.x, ocp.u))[0]).nnz())
+
+
+def step_time(name: str, pools: int, robots: int, steps: int,
+              form: str = "joint") -> tuple[float, float]:
+    """Median per-step solve time and the setup time (transcription, codegen, compile)."""
+    problem = _problem(pools, robots, form)
     t0 = time.perf_counter()
     tr = Transcription(problem.ocp)
     solver = registry.solver(name)
@@ -52,19 +71,34 @@ def main() -> None:
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--steps", type=int, default=15)
     parser.add_argument("--solvers", nargs="+", default=list(SOLVERS))
+    parser.add_argument("--forms", nargs="+", default=["joint", "lifted"],
+                        choices=["joint", "lifted"])
     args = parser.parse_args()
-    print("| solver | robots | " + " | ".join(f"{p} pools [ms]" for p in args.pools)
-          + " | exponent |")
-    print("|---|---|" + "---|" * (len(args.pools) + 1))
+    print("| form | " + " | ".join(f"{p} pools" for p in args.pools) + " | exponent |")
+    print("|---|" + "---|" * (len(args.pools) + 1))
+    for form in args.forms:
+        nnz = [stage_hessian_nnz(p, form) for p in args.pools]
+        b = np.polyfit(np.log(args.pools), np.log(nnz), 1)[0]
+        print(f"| {form} | " + " | ".join(map(str, nnz)) + f" | {b:.2f} |", flush=True)
+    print()
+    print("| solver | form | robots | " + " | ".join(f"{p} pools [ms]" for p in args.pools)
+          + " | exponent | setup [s] |")
+    print("|---|---|---|" + "---|" * (len(args.pools) + 2))
     for name in args.solvers:
-        for robots in args.robots:
-            times, setups = zip(*(step_time(name, p, robots, args.steps)
-                                  for p in args.pools), strict=True)
-            b = np.polyfit(np.log(args.pools), np.log(times), 1)[0]
-            cells = " | ".join(f"{1e3 * t:.2f}" for t in times)
-            print(f"| {name} | {robots} | {cells} | {b:.2f} |", flush=True)
-            print("  setup [s] (build + compile, first use of a network): "
-                  + ", ".join(f"{s_:.1f}" for s_ in setups), file=sys.stderr, flush=True)
+        for form in args.forms:
+            for robots in args.robots:
+                try:
+                    times, setups = zip(*(step_time(name, p, robots, args.steps, form)
+                                          for p in args.pools), strict=True)
+                except ConfigError as exc:
+                    reason = str(exc).split(";")[0]
+                    print(f"| {name} | {form} | {robots} | not applicable: {reason} |", flush=True)
+                    break
+                b = np.polyfit(np.log(args.pools), np.log(times), 1)[0]
+                cells = " | ".join(f"{1e3 * t:.2f}" for t in times)
+                setup = " / ".join(f"{s_:.1f}" for s_ in setups)
+                print(f"| {name} | {form} | {robots} | {cells} | {b:.2f} | {setup} |",
+                      flush=True)
 
 
 if __name__ == "__main__":
