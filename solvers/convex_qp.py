@@ -383,16 +383,25 @@ class ConvexQpSolver:
         cons = [dX[0] == par["dx0"]]
         cost = 0
         dZ = cp.hstack([dX[:N], dU])  # row k = Δz_k
+
+        def half_square(expr: cp.Expression, name: str) -> cp.Expression:
+            # ½‖R Δz‖² through an auxiliary t = R Δz: cvxpy extracts the coefficients
+            # of a parametrised sum of squares as a dense (variables × parameters)
+            # array (45 GB for a 60-pool canal); as an affine constraint they stay sparse
+            t = cp.Variable(expr.shape, name=name)
+            cons.append(t == expr)
+            return 0.5 * cp.sum_squares(t)
+
         for k in range(N):
             cons.append(dX[k + 1] == par["A"][k] @ dX[k] + par["B"][k] @ dU[k] + par["gap"][k])
             for j, b in enumerate(self._blocks):
-                cost += 0.5 * cp.sum_squares(par["Rb"][j][k] @ dZ[k, b])
+                cost += half_square(par["Rb"][j][k] @ dZ[k, b], f"t{j}_{k}")
         if self._diag_idx.size:
-            cost += 0.5 * cp.sum_squares(cp.multiply(par["Rd"], dZ[:, self._diag_idx]))
+            cost += half_square(cp.multiply(par["Rd"], dZ[:, self._diag_idx]), "t_diag")
         cost += cp.sum(cp.multiply(par["q"], dZ))
         cost += par["qN"] @ dX[N]
         if self._terminal_curved:
-            cost += 0.5 * cp.sum_squares(par["RN"] @ dX[N])
+            cost += half_square(par["RN"] @ dX[N], "t_terminal")
         if o.proximal > 0:
             cost += 0.5 * o.proximal * cp.sum_squares(dU)
         cons += [dU >= par["du_lo"], dU <= par["du_hi"]]
