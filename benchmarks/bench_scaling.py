@@ -28,7 +28,7 @@ from formulations.canal import CanalFormulation
 from formulations.canal.network import Network, chain_network
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
-from mpcbench.errors import ConfigError
+from mpcbench.errors import MpcbenchError
 from mpcbench.transcription import Transcription
 
 #: every backend, with the options the studies use for it
@@ -90,7 +90,7 @@ def main() -> None:
                 try:
                     times, setups = zip(*(step_time(name, p, robots, args.steps, form)
                                           for p in args.pools), strict=True)
-                except ConfigError as exc:
+                except MpcbenchError as exc:  # a form or size the backend cannot take
                     reason = str(exc).split(";")[0]
                     print(f"| {name} | {form} | {robots} | not applicable: {reason} |", flush=True)
                     break

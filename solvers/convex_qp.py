@@ -83,7 +83,6 @@ QP), ``solver_options`` (dict of QP solver settings passed through
 
 from __future__ import annotations
 
-import contextlib
 import time
 import warnings
 from collections.abc import Sequence
@@ -294,8 +293,18 @@ class ConvexQpSolver:
         parametric program), so a run's result does not depend on whether it was the
         first one on this solver object. A failure here resurfaces in ``solve``.
         """
-        with contextlib.suppress(Exception):  # reported by the first solve instead
+        try:
             self.problem.get_problem_data(CVXPY_SOLVERS[self.variant])
+        except MemoryError:
+            n_par = sum(p.size for p in self.problem.parameters())
+            n_var = sum(v.size for v in self.problem.variables())
+            raise SolverUnavailableError(
+                f"{self.name}: cvxpy ran out of memory canonicalising the QP "
+                f"({n_var} variables, {n_par} parameter entries): its quadratic-term "
+                "extraction builds a dense variables × parameters array. Use a smaller "
+                "network or horizon, or another backend") from None
+        except Exception:  # noqa: BLE001 - reported by the first solve instead
+            pass
 
     def _build_functions(self) -> None:
         """Stage linearisation ``(F, A, B, L, q, H, g, G)`` of the OCP, mapped over the horizon.
@@ -383,25 +392,16 @@ class ConvexQpSolver:
         cons = [dX[0] == par["dx0"]]
         cost = 0
         dZ = cp.hstack([dX[:N], dU])  # row k = Δz_k
-
-        def half_square(expr: cp.Expression, name: str) -> cp.Expression:
-            # ½‖R Δz‖² through an auxiliary t = R Δz: cvxpy extracts the coefficients
-            # of a parametrised sum of squares as a dense (variables × parameters)
-            # array (45 GB for a 60-pool canal); as an affine constraint they stay sparse
-            t = cp.Variable(expr.shape, name=name)
-            cons.append(t == expr)
-            return 0.5 * cp.sum_squares(t)
-
         for k in range(N):
             cons.append(dX[k + 1] == par["A"][k] @ dX[k] + par["B"][k] @ dU[k] + par["gap"][k])
             for j, b in enumerate(self._blocks):
-                cost += half_square(par["Rb"][j][k] @ dZ[k, b], f"t{j}_{k}")
+                cost += 0.5 * cp.sum_squares(par["Rb"][j][k] @ dZ[k, b])
         if self._diag_idx.size:
-            cost += half_square(cp.multiply(par["Rd"], dZ[:, self._diag_idx]), "t_diag")
+            cost += 0.5 * cp.sum_squares(cp.multiply(par["Rd"], dZ[:, self._diag_idx]))
         cost += cp.sum(cp.multiply(par["q"], dZ))
         cost += par["qN"] @ dX[N]
         if self._terminal_curved:
-            cost += half_square(par["RN"] @ dX[N], "t_terminal")
+            cost += 0.5 * cp.sum_squares(par["RN"] @ dX[N])
         if o.proximal > 0:
             cost += 0.5 * o.proximal * cp.sum_squares(dU)
         cons += [dU >= par["du_lo"], dU <= par["du_hi"]]

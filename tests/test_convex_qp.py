@@ -18,7 +18,7 @@ import pytest
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
-from mpcbench.errors import ConfigError
+from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
 from solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
@@ -256,6 +256,17 @@ def test_solver_error_maps_to_numerical_error(problem, nlp, monkeypatch):
     sol = solver.solve(x0_of(problem), None, None)
     assert sol.status is Status.NUMERICAL_ERROR
     assert "simulated failure" in sol.extras["message"]
+
+
+def test_out_of_memory_canonicalisation_is_a_clear_setup_error(nlp, monkeypatch):
+    """cvxpy's quadratic-term extraction is dense in variables × parameters (45 GB
+    for a 60-pool canal): setup says so instead of failing inside the first solve."""
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(cp.Problem, "get_problem_data", no_memory)
+    with pytest.raises(SolverUnavailableError, match="out of memory.*parameter entries"):
+        make(VARIANTS[0], nlp)
 
 
 def test_invalid_input(problem, nlp):
