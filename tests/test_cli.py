@@ -46,6 +46,29 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == mtimes
 
 
+@pytest.mark.parametrize("formulation, scenario", [("tanks", "sensing"), ("field", "1drone")])
+def test_report_figures_for_the_sensed_process_families(tmp_path, formulation, scenario):
+    """The figures find true outputs and estimates by column kind and state group,
+    not by the canal's column names (the field report used to stop with a KeyError)."""
+    study = tmp_path / "s.toml"
+    study.write_text(textwrap.dedent(f"""
+        name = "s"
+        formulation = "{formulation}"
+        scenarios = ["{scenario}"]
+        seeds = 2
+        duration = 3.0
+        executor = "serial"
+        [[solvers]]
+        name = "sqp-rti:osqp"
+    """))
+    out = tmp_path / "res"
+    assert main(["run", str(study), "-o", str(out), "-q"]) == 0
+    report = (out / "report.md").read_text()
+    pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert any(n.startswith("run_") for n in pngs) and any(n.startswith("envelope_") for n in pngs)
+    assert all(f"figures/{n}" in report for n in pngs)
+
+
 def test_report_command(tmp_path, capsys):
     study = tmp_path / "tiny.toml"
     study.write_text(TINY.replace('["1S", "none"]', '["none"]').replace("seeds = 2",
