@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import casadi as ca
 import numpy as np
 
 from formulations.canal import CanalFormulation
@@ -42,14 +41,6 @@ SOLVERS: dict[str, dict] = {
 def _problem(pools: int, robots: int, form: str):
     net = Network.from_dict(chain_network(pools, robots))
     return CanalFormulation(net, settings={"chance_form": form}).build(f"{robots}S")
-
-
-def stage_hessian_nnz(pools: int, form: str) -> int:
-    """Nonzeros of the lower triangle of one stage's Lagrangian Hessian (one robot)."""
-    ocp = _problem(pools, 1, form).ocp
-    lam = ca.SX.sym("lam", ocp.ng)
-    lagrangian = ocp.l + (ca.dot(lam, ocp.g) if ocp.ng else 0)
-    return int(ca.tril(ca.hessian(lagrangian, ca.vertcat(ocp.x, ocp.u))[0]).nnz())
 
 
 def step_time(name: str, pools: int, robots: int, steps: int,
@@ -77,7 +68,7 @@ def main() -> None:
     print("| form | " + " | ".join(f"{p} pools" for p in args.pools) + " | exponent |")
     print("|---|" + "---|" * (len(args.pools) + 1))
     for form in args.forms:
-        nnz = [stage_hessian_nnz(p, form) for p in args.pools]
+        nnz = [_problem(p, 1, form).ocp.stage_hessian_nnz() for p in args.pools]
         b = np.polyfit(np.log(args.pools), np.log(nnz), 1)[0]
         print(f"| {form} | " + " | ".join(map(str, nnz)) + f" | {b:.2f} |", flush=True)
     print()

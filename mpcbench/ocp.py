@@ -165,6 +165,12 @@ class OCP:
         """Length of one shooting interval, ``T / N``."""
         return self.horizon / self.N
 
+    def stage_hessian_nnz(self) -> int:
+        """Nonzeros of the lower triangle of one stage's Hessian of ``l + λᵀg`` in ``(x, u)``."""
+        lam = ca.SX.sym("lam", self.ng)
+        lagrangian = self.l + (ca.dot(lam, self.g) if self.ng else 0)
+        return int(ca.tril(ca.hessian(lagrangian, ca.vertcat(self.x, self.u))[0]).nnz())
+
     def functions(self) -> dict[str, ca.Function]:
         """The OCP's pieces as CasADi functions of ``(x, u, p)``."""
         x, u, p = self.x, self.u, self.p

@@ -57,11 +57,7 @@ def test_lifted_and_joint_forms_have_the_same_optimum(scenario):
 
 def _stage_hessian_nnz(form: str, pools: int) -> int:
     net = Network.from_dict(chain_network(pools, 1))
-    ocp = CanalFormulation(net, settings={"chance_form": form}).build("1S").ocp
-    z = ca.vertcat(ocp.x, ocp.u)
-    lam = ca.SX.sym("lam", ocp.ng)
-    lagrangian = ocp.l + (ca.dot(lam, ocp.g) if ocp.ng else 0)
-    return int(ca.tril(ca.hessian(lagrangian, z)[0]).nnz())
+    return CanalFormulation(net, settings={"chance_form": form}).build("1S").ocp.stage_hessian_nnz()
 
 
 def test_lifted_stage_hessian_grows_linearly_with_the_network():
