@@ -12,13 +12,22 @@ Environment
 ``MPCBENCH_CC``
     Compiler command (default ``gcc``, then ``cc``). ``none`` disables compilation.
 ``MPCBENCH_CFLAGS``
-    Flags (default ``-O2 -fPIC -shared``).
+    Flags (default ``-O3 -march=native -fno-semantic-interposition -fPIC
+    -shared``; a compiler that rejects them is retried with the portable ``-O2
+    -fPIC -shared``). ``-march=native`` lets gcc vectorise the long vector loops
+    of the generated code (the C/GMRES Arnoldi process runs about twice as fast as
+    at ``-O2``), and ``-fno-semantic-interposition`` lets it inline the generated
+    helpers (``casadi_sq``, the stage functions) instead of calling them through
+    the PLT (the canal's residual about 10 % faster). A ``-march=native`` library
+    runs only on CPUs like this one, so the cache key then includes the CPU's
+    model and feature flags.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -27,7 +36,8 @@ from pathlib import Path
 
 import casadi as ca
 
-_DEFAULT_FLAGS = "-O2 -fPIC -shared"
+_DEFAULT_FLAGS = "-O3 -march=native -fno-semantic-interposition -fPIC -shared"
+_PORTABLE_FLAGS = "-O2 -fPIC -shared"
 _warned_no_compiler = False
 
 
@@ -67,17 +77,45 @@ def _warn_no_compiler() -> None:
         _warned_no_compiler = True
 
 
+def cpu_fingerprint() -> str:
+    """The CPU's model name and feature flags (what ``-march=native`` compiles for)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags", "Features"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return platform.machine() + platform.processor()
+
+
 def compile_source(source: str, name: str) -> Path | None:
     """Compile C ``source`` into a cached shared library; ``None`` without a compiler."""
     cc = find_compiler()
     if cc is None:
         _warn_no_compiler()
         return None
-    flags = os.environ.get("MPCBENCH_CFLAGS", _DEFAULT_FLAGS)
-    digest = hashlib.sha256((source + "\0" + flags).encode()).hexdigest()[:20]
+    user_flags = os.environ.get("MPCBENCH_CFLAGS")
+    flags = user_flags or _DEFAULT_FLAGS
+    lib, error = _compile_cached(cc, source, name, flags)
+    if lib is None and user_flags is None:  # a compiler without -march=native
+        lib, error = _compile_cached(cc, source, name, _PORTABLE_FLAGS)
+    if lib is None:
+        warnings.warn(
+            f"compiling {name} failed ({error[:300]}); using CasADi's virtual machine",
+            NoCompilerWarning,
+            stacklevel=2,
+        )
+    return lib
+
+
+def _compile_cached(cc: str, source: str, name: str, flags: str) -> tuple[Path | None, str]:
+    """The cached library of ``source`` built with ``flags``, or ``(None, compiler error)``."""
+    key = source + "\0" + flags
+    if "native" in flags:
+        key += "\0" + cpu_fingerprint()
+    digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_{digest}.so"
     if lib.exists():
-        return lib
+        return lib, ""
     with tempfile.TemporaryDirectory(dir=cache_dir()) as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(source)
@@ -85,15 +123,9 @@ def compile_source(source: str, name: str) -> Path | None:
         cmd = [cc, *flags.split(), str(src), "-o", str(out), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            warnings.warn(
-                f"compiling {name} failed ({proc.stderr.strip()[:300]}); using CasADi's "
-                "virtual machine",
-                NoCompilerWarning,
-                stacklevel=2,
-            )
-            return None
+            return None, proc.stderr.strip()
         os.replace(out, lib)  # atomic: concurrent compilers never see a partial file
-    return lib
+    return lib, ""
 
 
 def compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -40,8 +42,44 @@ def test_without_a_compiler_the_vm_is_used_with_one_warning(tmp_path, monkeypatc
     with pytest.warns(codegen.NoCompilerWarning, match="no C compiler"):
         (out,) = codegen.compile_functions([f], "toy")
     assert out is f and not list(tmp_path.glob("*.so"))
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         codegen.compile_functions([f], "toy")  # no second warning
+
+
+def test_native_libraries_are_keyed_by_cpu(tmp_path, monkeypatch):
+    """``-march=native`` code runs only on CPUs like the compiling one: other CPU, other key."""
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path))
+    monkeypatch.delenv("MPCBENCH_CC", raising=False)
+    monkeypatch.delenv("MPCBENCH_CFLAGS", raising=False)
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    codegen.compile_functions([_fun(2.0)], "toy")
+    monkeypatch.setattr(codegen, "cpu_fingerprint", lambda: "another cpu")
+    codegen.compile_functions([_fun(2.0)], "toy")
+    assert len(list(tmp_path.glob("toy_*.so"))) == 2
+    monkeypatch.setenv("MPCBENCH_CFLAGS", "-O2 -fPIC -shared")  # portable: CPU not in key
+    codegen.compile_functions([_fun(2.0)], "toy")
+    monkeypatch.setattr(codegen, "cpu_fingerprint", lambda: "a third cpu")
+    codegen.compile_functions([_fun(2.0)], "toy")
+    assert len(list(tmp_path.glob("toy_*.so"))) == 3
+
+
+def test_a_compiler_without_native_flags_gets_the_portable_ones(tmp_path, monkeypatch):
+    """A compiler that rejects ``-march=native`` still compiles (no VM fallback, no warning)."""
+    real = codegen.find_compiler()
+    if real is None:
+        pytest.skip("no C compiler on this machine")
+    fake = tmp_path / "cc-without-native"
+    fake.write_text('#!/bin/sh\nfor a in "$@"; do [ "$a" = "-march=native" ] && '
+                    f'{{ echo "unknown -march" >&2; exit 1; }}; done\nexec {real} "$@"\n')
+    fake.chmod(0o755)
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("MPCBENCH_CC", str(fake))
+    monkeypatch.delenv("MPCBENCH_CFLAGS", raising=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", codegen.NoCompilerWarning)
+        (compiled,) = codegen.compile_functions([_fun(2.0)], "toy")
+    x = np.array([0.3, -1.2, 2.0])
+    assert float(compiled(x)) == pytest.approx(float(_fun(2.0)(x)), rel=1e-14)
+    assert compiled.class_name() == "External"  # compiled, not the given function

@@ -96,8 +96,9 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     P = Q + A.T @ Pm @ A + G.T @ K
     P = (P + P.T) / 2
     vec = ca.vec
+    A_sp, B_sp = A.sparsity(), B.sparsity()
     factor = ca.Function("ric_factor", [Pn, x, ub, lam, p, dtau],
-                         [vec(P), vec(A), vec(B), vec(G), vec(Rinv), vec(K)])
+                         [vec(P), _nonzeros(A), _nonzeros(B), vec(G), vec(Rinv), vec(K)])
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
     PN, _ = ca.hessian(phi(x, p) + dtau * bar(x), x)
@@ -106,9 +107,12 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     # application: vectors r = (r_u, r_v, r_μ) of one stage
     r = ca.SX.sym("r", nb)
     sn = ca.SX.sym("s_next", nx)
-    Av, Bv, Gv = ca.SX.sym("A", nx * nx), ca.SX.sym("B", nx * nu), ca.SX.sym("G", nu * nx)
+    # A and B travel as their structural nonzeros (the canal's A is nearly diagonal):
+    # the sweeps then cost O(nnz) instead of O(n_x²) for them
+    Av, Bv = ca.SX.sym("A", A_sp.nnz()), ca.SX.sym("B", B_sp.nnz())
+    Gv = ca.SX.sym("G", nu * nx)
     Rv, Kv = ca.SX.sym("Rinv", nu * nu), ca.SX.sym("K", nu * nx)
-    Am, Bm = ca.reshape(Av, nx, nx), ca.reshape(Bv, nx, nu)
+    Am, Bm = ca.SX(A_sp, Av), ca.SX(B_sp, Bv)
     Gm, Rm, Km = ca.reshape(Gv, nu, nx), ca.reshape(Rv, nu, nu), ca.reshape(Kv, nu, nx)
     rt = r[:nu]
     for j, i in enumerate(idx):  # eliminate (δv, δμ): reduced right-hand side r̃
@@ -128,6 +132,11 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     forward = ca.Function("ric_fwd", [dx, Av, Bv, Kv, kap, ub, r],
                           [Am @ dx + Bm @ du, ca.vertcat(*z)])
     return RiccatiFunctions(factor, terminal, backward, forward)
+
+
+def _nonzeros(M: ca.SX) -> ca.SX:
+    """The structural nonzeros of ``M`` as a column (column-major order)."""
+    return ca.vertcat(*M.nonzeros())
 
 
 def _guard(v: ca.SX, tiny: float = 1e-12) -> ca.SX:
