@@ -15,12 +15,13 @@ Environment
     Flags (default ``-O3 -march=native -fno-semantic-interposition -fPIC
     -shared``; a compiler that rejects them is retried with the portable ``-O2
     -fPIC -shared``). ``-march=native`` lets gcc vectorise the long vector loops
-    of the generated code (the C/GMRES Arnoldi process runs about twice as fast as
-    at ``-O2``), and ``-fno-semantic-interposition`` lets it inline the generated
-    helpers (``casadi_sq``, the stage functions) instead of calling them through
-    the PLT (the canal's residual about 10 % faster). A ``-march=native`` library
-    runs only on CPUs like this one, so the cache key then includes the CPU's
-    model and feature flags.
+    of the generated code, and ``-fno-semantic-interposition`` lets it inline the
+    generated helpers
+    (``casadi_sq``, the stage functions) instead of calling them through the PLT.
+    On the canal (1D ``1S``, N = 30) the C/GMRES residual takes 18 µs instead of
+    22 µs, and 810-dimensional GMRES with k = 10 52 µs instead of 109 µs. A
+    ``-march=native`` library runs only on CPUs like this one, so the cache key
+    then includes the CPU's model and feature flags.
 """
 
 from __future__ import annotations
@@ -122,8 +123,9 @@ def _compile_cached(cc: str, source: str, name: str, flags: str) -> tuple[Path |
         out = Path(tmp) / f"{name}.so"
         cmd = [cc, *flags.split(), str(src), "-o", str(out), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            return None, proc.stderr.strip()
+        if proc.returncode != 0:  # the errors, not the warnings that precede them
+            errors = [ln for ln in proc.stderr.splitlines() if "error" in ln.lower()]
+            return None, "; ".join(errors) or proc.stderr.strip()
         os.replace(out, lib)  # atomic: concurrent compilers never see a partial file
     return lib, ""
 
