@@ -12,16 +12,15 @@ Environment
 ``MPCBENCH_CC``
     Compiler command (default ``gcc``, then ``cc``). ``none`` disables compilation.
 ``MPCBENCH_CFLAGS``
-    Flags (default ``-O3 -march=native -fno-semantic-interposition -fPIC
-    -shared``; a compiler that rejects them is retried with the portable ``-O2
-    -fPIC -shared``). ``-march=native`` lets gcc vectorise the long vector loops
-    of the generated code, and ``-fno-semantic-interposition`` lets it inline the
-    generated helpers
-    (``casadi_sq``, the stage functions) instead of calling them through the PLT.
-    On the canal (1D ``1S``, N = 30) the C/GMRES residual takes 18 µs instead of
-    22 µs, and 810-dimensional GMRES with k = 10 52 µs instead of 109 µs. A
-    ``-march=native`` library runs only on CPUs like this one, so the cache key
-    then includes the CPU's model and feature flags.
+    Flags (default ``-O3 -march=native -fPIC -shared``; a compiler that rejects
+    them is retried with the portable ``-O2 -fPIC -shared``). ``-march=native``
+    lets gcc vectorise the long vector loops of the generated code: on the canal
+    (1D ``1S``, N = 30) 810-dimensional GMRES with k = 10 takes 52 µs instead of
+    109 µs, the C/GMRES residual 20 µs instead of 22 µs. (``-fno-semantic-
+    interposition`` would make the residual faster still, 18 µs, but the whole
+    update slower, as the inlined stage functions bloat it.) A ``-march=native``
+    library runs only on CPUs like this one, so the cache key then includes the
+    CPU's model and feature flags.
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ from pathlib import Path
 
 import casadi as ca
 
-_DEFAULT_FLAGS = "-O3 -march=native -fno-semantic-interposition -fPIC -shared"
+_DEFAULT_FLAGS = "-O3 -march=native -fPIC -shared"
 _PORTABLE_FLAGS = "-O2 -fPIC -shared"
 _warned_no_compiler = False
 
