@@ -1,10 +1,11 @@
 """Speed benchmark of the C/GMRES update (a script, not a test).
 
-For 1D ``1S``, each N in ``--N`` and k in ``--k`` and both variants, it times (in
-the same process, medians over ``--reps`` calls) one compiled F evaluation and
-one compiled continuation update at a converged point, and prints the ratio
-``update / ((k + 3) F)`` (issue 4 asks for <= 1.5 at N = 30, k = 10). The update
-includes the Riccati factorisation of the preconditioner (``--precondition``) and
+For 1D ``1S``, each N in ``--N``, k in ``--k``, preconditioner in
+``--precondition`` and both variants, it times (in the same process, CPU-time
+medians over ``--reps`` batches of 10 calls) one compiled F evaluation and one
+compiled continuation update at a converged point, and prints the ratio
+``update / ((k + 3) F)`` (the target is <= 1.5 at N = 30, k = 10). With
+``riccati`` the update includes the factorisation of the preconditioner and
 ``k + 1`` applications of it. ``solve()`` is one whole backend call in the
 default corrector mode at a converged point without shift (one update, which
 finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
@@ -13,12 +14,12 @@ times (several updates, occasional Ipopt re-solves) are in the run traces.
 Part 2 (``--closed-loop``) runs the default backend (single shooting, corrector
 mode, N = 30, k = 3) for ``--steps`` closed-loop steps on every thesis scenario
 (1D: Table 5.1, 2D: Table 5.2) and prints per-update and per-step medians, the
-updates per step and ‖F‖ — issue 4's "≤ 1 ms per update" is read off this table.
+updates per step and ‖F‖ (the target "≤ 1 ms per update" is read off this table).
 
 Usage::
 
     python benchmarks/bench_cgmres.py [--N 20 30 50] [--k 5 10 20] [--reps 300]
-                                      [--precondition riccati]
+                                      [--precondition riccati none]
     python benchmarks/bench_cgmres.py --closed-loop [--steps 60]
 """
 
@@ -35,12 +36,19 @@ from mpcbench.transcription import Transcription
 from solvers.cgmres import CgmresSolver
 
 
-def _median_time(fun, reps: int) -> float:
+def _median_time(fun, reps: int, batch: int = 10) -> float:
+    """Median over ``reps`` samples of the CPU time of one call, each sample a batch.
+
+    CPU time of this process (``time.process_time``), not wall time: on a shared
+    machine a preempted call does not count. Batches of ``batch`` calls keep the
+    clock's own cost (a system call) out of the per-call figure.
+    """
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
-        fun()
-        times.append(time.perf_counter() - t0)
+        t0 = time.process_time()
+        for _ in range(batch):
+            fun()
+        times.append((time.process_time() - t0) / batch)
     return float(np.median(times))
 
 
@@ -70,8 +78,9 @@ def bench(N: int, k: int, variant: str, reps: int,
     t_f = _median_time(f_eval, reps)
     t_u = _median_time(update, reps)
     t_solve = _median_time(lambda: s.solve(x0, None, None), reps // 3 or 1)
-    return {"N": N, "k": k, "variant": variant, "F_us": 1e6 * t_f, "update_us": 1e6 * t_u,
-            "ratio": t_u / ((k + 3) * t_f), "solve_us": 1e6 * t_solve}
+    return {"N": N, "k": k, "variant": variant, "precondition": precondition,
+            "F_us": 1e6 * t_f, "update_us": 1e6 * t_u, "ratio": t_u / ((k + 3) * t_f),
+            "solve_us": 1e6 * t_solve}
 
 
 THESIS_SCENARIOS = {"1d": ["none", "1S", "2S", "1SA", "2SA"],
@@ -102,7 +111,8 @@ def main() -> None:
     ap.add_argument("--k", type=int, nargs="+", default=[5, 10, 20])
     ap.add_argument("--variants", nargs="+", default=["single", "multiple"])
     ap.add_argument("--reps", type=int, default=300)
-    ap.add_argument("--precondition", default="riccati", choices=["riccati", "block", "none"])
+    ap.add_argument("--precondition", nargs="+", default=["riccati"],
+                    choices=["riccati", "block", "none"])
     ap.add_argument("--closed-loop", action="store_true",
                     help="per-update time in a short closed loop on every thesis scenario")
     ap.add_argument("--steps", type=int, default=60)
@@ -115,14 +125,17 @@ def main() -> None:
             print(f"| {r['network']} | {r['scenario']} | {r['update_ms']:.3f} | "
                   f"{r['updates']:.2f} | {r['step_ms']:.2f} | {r['F_median']:.1e} |", flush=True)
         return
-    print("| variant | N | k | F eval (µs) | update (µs) | update/((k+3)F) | solve() (µs) |")
-    print("|---|---|---|---|---|---|---|")
-    for variant in args.variants:
-        for N in args.N:
-            for k in args.k:
-                r = bench(N, k, variant, args.reps, args.precondition)
-                print(f"| {variant} | {N} | {k} | {r['F_us']:.1f} | {r['update_us']:.1f} | "
-                      f"{r['ratio']:.2f} | {r['solve_us']:.1f} |", flush=True)
+    print("| variant | preconditioner | N | k | F eval (µs) | update (µs) | update/((k+3)F) "
+          "| solve() (µs) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for precondition in args.precondition:
+        for variant in args.variants:
+            for N in args.N:
+                for k in args.k:
+                    r = bench(N, k, variant, args.reps, precondition)
+                    print(f"| {variant} | {precondition} | {N} | {k} | {r['F_us']:.1f} | "
+                          f"{r['update_us']:.1f} | {r['ratio']:.2f} | {r['solve_us']:.1f} |",
+                          flush=True)
 
 
 if __name__ == "__main__":

@@ -301,7 +301,7 @@ def test_entry_point_and_option_errors(nlp):
         CgmresSolver("triple")
 
 
-#: issue 4's closed-loop goal: median ‖F‖ over a 2000 s run (measured 1.5e-9 on seed 0)
+#: the backend's closed-loop goal: median ‖F‖ over a 2000 s run (measured 1.5e-9 on seed 0)
 F_MEDIAN_GOAL = 1e-4
 
 
