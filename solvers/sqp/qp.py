@@ -19,6 +19,11 @@ new NLP multiplier estimates. Two kinds of backend:
 * :class:`ClarabelFastBackend` — the same for Clarabel (``DefaultSolver.update``;
   presolve is disabled so that updates are allowed, infinite bound rows are left
   out of the fixed pattern). Clarabel is an interior-point method: no warm start.
+* :class:`HpipmBackend` — HPIPM, the structure-exploiting (Riccati-based)
+  interior-point OCP-QP solver, which ships inside CasADi's wheel and is reached
+  through CasADi's ``conic`` interface (qpsolvers has no HPIPM). The ``conic`` is
+  created once on the fixed patterns, with the stage structure given explicitly,
+  and called through bound NumPy buffers (:class:`mpcbench.fastcall.FastCall`).
 
 Every backend maps the solver's outcome to :class:`QpStatus` and never raises
 for a numerical failure.
@@ -118,12 +123,14 @@ QPSOLVERS_DEFAULTS: dict[str, dict[str, Any]] = {
 QP_PRESETS: dict[tuple[str, str], dict[str, dict[str, Any]]] = {
     ("mpc", "sqp"): {
         "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": True},
+        "hpipm": {"mode": "speed", "tol": 1e-8, "iter_max": 40},
         "clarabel": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7,
                      "max_iter": 50},
         "proxqp": {"eps_abs": 1e-7},
     },
     ("mpc", "sqp-rti"): {
         "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 1000, "polishing": False},
+        "hpipm": {"mode": "speed", "tol": 1e-6, "iter_max": 30},
         "clarabel": {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6,
                      "max_iter": 30},
         "proxqp": {"eps_abs": 1e-5},

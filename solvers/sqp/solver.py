@@ -54,6 +54,7 @@ from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
+from solvers.sqp.hpipm import HpipmBackend, hpipm_available
 from solvers.sqp.options import SqpOptions
 from solvers.sqp.qp import (
     ClarabelFastBackend,
@@ -77,11 +78,13 @@ TIMERS = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 
 
 def _qpsolvers_available() -> list[str]:
+    """QP solvers reachable here: qpsolvers' and HPIPM (through CasADi's ``conic``)."""
     try:
         import qpsolvers
+        names = list(qpsolvers.available_solvers)
     except ImportError:
-        return []
-    return list(qpsolvers.available_solvers)
+        names = []
+    return names + (["hpipm"] if hpipm_available() else [])
 
 
 class SqpSolver:
@@ -91,8 +94,11 @@ class SqpSolver:
     #: ``highs`` is not offered: HiGHS' QP solver (through qpsolvers 4.13, HiGHS
     #: 1.16) returns no solution already on the first convexified QP of the canal
     #: (an empty failure status, with either convexification)
-    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp")
-    description = "SQP (convexified exact Hessian, l1-merit line search) with qpsolvers QPs"
+    #: ``hpipm`` goes through CasADi's ``conic`` interface (:mod:`solvers.sqp.hpipm`),
+    #: the others through qpsolvers
+    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "hpipm")
+    description = ("SQP (convexified exact Hessian, l1-merit line search) with qpsolvers "
+                   "or HPIPM QPs")
 
     def __init__(self, variant: str = "osqp"):
         if variant not in self.variants:
@@ -100,8 +106,8 @@ class SqpSolver:
                               + ", ".join(self.variants))
         if variant not in _qpsolvers_available():
             raise SolverUnavailableError(
-                f"{self.family}:{variant} needs the QP solver {variant!r}, which qpsolvers "
-                f"does not find here; available: {', '.join(self.available_variants())}")
+                f"{self.family}:{variant} needs the QP solver {variant!r}, which is not "
+                f"installed here; available: {', '.join(self.available_variants())}")
         self.variant = variant
         self.name = f"{self.family}:{variant}"
         self._last: dict[str, np.ndarray] | None = None
@@ -123,8 +129,9 @@ class SqpSolver:
         self.nlp = nlp = transcription
         self.ev = NlpEvaluator(nlp)
         self.riccati: RiccatiConvexifier | None = None
+        #: path inequalities per stage (layout of the transcription)
+        self.n_path = n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
         if self.opts.convexify == "riccati":
-            n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
             with contextlib.suppress(StructureError):  # not stage-wise: block clipping
                 self.riccati = RiccatiConvexifier(
                     nlp.N, nlp.nx, nlp.nu, n_path, self.ev.hess_sparsity,
@@ -137,7 +144,7 @@ class SqpSolver:
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
         self.qp_backend = self._make_backend()
-        if isinstance(self.qp_backend, OsqpFastBackend | FallbackQpBackend):
+        if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
             self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
                                                and self.opts.globalization == "merit")
         self._last = None
@@ -156,6 +163,8 @@ class SqpSolver:
         """The QP backend of ``solver`` with the preset's settings and ``user``'s on top."""
         opts, s, nlp = self.opts, self.structure, self.nlp
         qp = {**preset_settings(opts.preset, self.family, solver), **user}
+        if solver == "hpipm":  # always on the fixed patterns (no qpsolvers path)
+            return HpipmBackend(s, qp, nlp.N, nlp.nx, nlp.nu, self.n_path)
         if opts.fast_path and solver == "osqp":
             return OsqpFastBackend(s, qp)
         if opts.fast_path and solver == "clarabel":
@@ -400,7 +409,8 @@ class SqpRtiSolver(SqpSolver):
     """SQP real-time iteration: one QP per control step (see module docstring)."""
 
     family = "sqp-rti"
-    description = "SQP real-time iteration (one convexified QP per step) with qpsolvers QPs"
+    description = ("SQP real-time iteration (one convexified QP per step) with qpsolvers "
+                   "or HPIPM QPs")
     #: block-wise clipping: one undamped step per sample, so the more conservative
     #: curvature (no line search to catch an over-long exact-Newton step along the
     #: flat robot-effort direction) and the cheaper preparation
