@@ -34,6 +34,7 @@ from mpcbench.transcription import Transcription
 from solvers.sqp import SqpRtiSolver, SqpSolver
 from solvers.sqp.evaluator import NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier, lower_to_dense
+from solvers.sqp.hpipm import HpipmBackend, stage_row_order
 from solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")
@@ -42,6 +43,8 @@ TIGHT = {
     "osqp": {"tol": 1e-13, "max_iter": 300, "regularization": 1e-12},
     "clarabel": {"tol": 1e-13, "max_iter": 150, "regularization": 1e-12,
                  "acceptable_tol": 1e-8, "qp": CLARABEL_TIGHT},
+    "hpipm": {"tol": 1e-13, "max_iter": 150, "regularization": 1e-12,
+              "acceptable_tol": 1e-8},
 }
 
 
@@ -229,7 +232,7 @@ def _check_against(tr, x0, ref, variant, options):
     return rel, du, sol
 
 
-@pytest.mark.parametrize("variant", ["osqp", "clarabel"])
+@pytest.mark.parametrize("variant", ["osqp", "clarabel", "hpipm"])
 def test_sqp_reaches_ipopt_optimum_small(small, variant):
     _, tr, states, refs = small
     for x0, ref in zip(states, refs, strict=True):
@@ -335,18 +338,22 @@ def test_rti_step_contracts_the_kkt_residual(small):
 
 
 # ------------------------------------------------- failures and config
-def test_qp_failure_maps_to_status_and_never_raises(small):
+#: QP settings that stop every QP after one iteration
+CAPPED_QP = {"osqp": {"max_iter": 1, "polishing": False}, "hpipm": {"iter_max": 1}}
+
+
+@pytest.mark.parametrize("variant", ["osqp", "hpipm"])
+def test_qp_failure_maps_to_status_and_never_raises(small, variant):
     _, tr, states, _ = small
-    s = SqpSolver("osqp")
-    s.setup(tr, {"tol": 1e-12, "accept_inexact_qp": False,
-                 "qp": {"max_iter": 1, "polishing": False}})
+    s = SqpSolver(variant)
+    s.setup(tr, {"tol": 1e-12, "accept_inexact_qp": False, "qp": CAPPED_QP[variant]})
     sol = s.solve(states[0], None, None)
     assert not sol.status.ok
     assert sol.status == Status.NUMERICAL_ERROR
     assert "QP" in sol.extras["message"]
     # inexact QPs accepted: the line search judges the steps; still no exception,
     # and no false success
-    s.setup(tr, {"tol": 1e-12, "max_iter": 5, "qp": {"max_iter": 1, "polishing": False}})
+    s.setup(tr, {"tol": 1e-12, "max_iter": 5, "qp": CAPPED_QP[variant]})
     sol = s.solve(states[0], None, None)
     assert not sol.status.ok
 
@@ -432,12 +439,13 @@ def test_rti_keeps_iterating_after_a_failed_qp(small):
     assert "rti_initial_sqp" not in nxt.extras
 
 
-def test_infeasible_qp_is_reported_not_raised(small):
+@pytest.mark.parametrize("variant", ["clarabel", "hpipm"])
+def test_infeasible_qp_is_reported_not_raised(small, variant):
     _, tr, _, _ = small
-    s = SqpSolver("clarabel")
+    s = SqpSolver(variant)
     s.setup(tr, {"fast_path": False})
     backend = s.qp_backend
-    assert isinstance(backend, QpsolversBackend)
+    assert isinstance(backend, QpsolversBackend if variant == "clarabel" else HpipmBackend)
     n, m = tr.n_w, tr.ng
     qp = QpData(Px=np.ones(s.conv.nnz), q=np.zeros(n), Ax=np.ones(s.ev.jac_pattern[0].size),
                 lg=np.zeros(m), ug=np.zeros(m), lb=np.ones(n), ub=-np.ones(n))
@@ -469,10 +477,32 @@ def test_bad_options_raise_config_error(small, options, needle):
 
 
 def test_names_resolve_through_the_registry():
-    for name in ("sqp:osqp", "sqp:clarabel", "sqp-rti:osqp", "sqp-rti:clarabel"):
+    for name in ("sqp:osqp", "sqp:clarabel", "sqp-rti:osqp", "sqp-rti:clarabel", "sqp:hpipm",
+                 "sqp-rti:hpipm"):
         s = registry.solver(name)
         assert s.name == name
-    assert {"osqp", "clarabel"} <= set(SqpSolver.available_variants())
+    assert {"osqp", "clarabel", "hpipm"} <= set(SqpSolver.available_variants())
+
+
+def test_hpipm_row_order_and_bad_settings(small):
+    """Initial-value rows go behind the first gap (HPIPM's stage order), every row once;
+    the multipliers come back in the transcription's order (equal to OSQP's)."""
+    _, tr, states, _ = small
+    n_path = (tr.ng - tr.nx * (tr.N + 1)) // tr.N
+    order = stage_row_order(tr.N, tr.nx, n_path)
+    assert np.array_equal(np.sort(order), np.arange(tr.ng))
+    assert np.array_equal(order[tr.nx : 2 * tr.nx], np.arange(tr.nx))
+    sols = {}
+    for variant in ("osqp", "hpipm"):
+        s = SqpSolver(variant)
+        s.setup(tr, {"tol": 1e-8, **TIGHT[variant]} if variant == "hpipm" else {"tol": 1e-8})
+        sols[variant] = s.solve(states[1], None, None)
+    assert all(sol.status.ok for sol in sols.values())
+    lam = {v: sol.multipliers["lam_g"] for v, sol in sols.items()}
+    # both solved to KKT 1e-8 (a wrong permutation would be off by ~|λ| ~ 1e-3)
+    np.testing.assert_allclose(lam["hpipm"], lam["osqp"], atol=1e-8)
+    with pytest.raises(ConfigError, match="HPIPM"):
+        SqpSolver("hpipm").setup(tr, {"qp": {"no_such_setting": 1}})
 
 
 # ------------------------------------------------------------------ slow
@@ -480,11 +510,12 @@ SLOW_TIGHT = {
     "osqp": {**TIGHT["osqp"], "max_iter": 500, "acceptable_tol": 1e-11,
              "qp": {"max_iter": 100000, "eps_abs": 1e-10, "eps_rel": 1e-10}},
     "clarabel": {**TIGHT["clarabel"], "max_iter": 500},
+    "hpipm": {**TIGHT["hpipm"], "max_iter": 500},
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["osqp", "clarabel"])
+@pytest.mark.parametrize("variant", ["osqp", "clarabel", "hpipm"])
 def test_sqp_reaches_ipopt_optimum_on_20_instances(variant):
     """4 states from each of the 5 1D scenarios (N = 30), as the issue asks.
 
