@@ -38,6 +38,8 @@ from solvers.sqp.hpipm import HpipmBackend, stage_row_order
 from solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")
+#: the QP solver solves every QP (the default tries the Riccati active-set step first)
+QP_ONLY = {"active_set_step": False}
 CLARABEL_TIGHT = {"tol_feas": 1e-12, "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12}
 TIGHT = {
     "osqp": {"tol": 1e-13, "max_iter": 300, "regularization": 1e-12},
@@ -214,6 +216,73 @@ def test_riccati_convexification_keeps_the_qp_solution(small):
                                atol=1e-8)
 
 
+def test_active_set_step_is_the_qp_solution(small):
+    """The Riccati active-set step against a dense KKT solve and against OSQP.
+
+    At a perturbed optimum (gate flows at zero: inputs fixed at their bounds) with
+    nothing modified (δ tiny), the step must be the QP's solution: equal to the
+    dense solve with the fixed inputs as equality rows, no worse than OSQP's
+    solution of the same QP, and its multipliers equal to OSQP's. A guess with two
+    bound multipliers of the wrong sign is repaired by the active-set updates; with
+    one sweep allowed it is refused (the QP then goes to the QP solver), never
+    accepted wrong.
+    """
+    _, tr, _, refs = small
+    ref = refs[1]
+    s = SqpSolver("osqp")
+    s.setup(tr, {"tol": 1e-10})
+    rng = np.random.default_rng(7)
+    w = np.clip(ref["w"] + 1e-5 * rng.standard_normal(tr.n_w), tr.lbw, tr.ubw)
+    at = (np.abs(ref["w"] - tr.lbw) < 1e-9) | (np.abs(ref["w"] - tr.ubw) < 1e-9)
+    w[at] = ref["w"][at]  # keep the active bounds active
+    par, lam_g, lam_w = ref["par"], ref["lam_g"], ref["lam_x"]
+    lin = s.ev.linearize(w, par)
+    hess = s.ev.hessian_nz(w, par, 1.0, lam_g)
+    AS = s.active_set
+    args = (hess, lin.jac_nz, lin.grad_f, lin.g, tr.lbg - lin.g, tr.ubg - lin.g,
+            tr.lbw - w, tr.ubw - w, w)
+    step = AS.solve(*args, lam_w, lam_g, 1e-14, 1e-6, 1e-6, 1e-11)
+    assert step.d is not None, step.reason
+    assert AS.n_modified_last == 0
+    fixed = np.flatnonzero(step.lam_w != 0)
+    assert fixed.size > 0
+    # dense KKT solve with the fixed inputs as equality rows
+    H = lower_to_dense(s.ev.hess_sparsity, hess)
+    J = s.ev.jac_matrix(lin.jac_nz).toarray()
+    E = np.eye(tr.n_w)[fixed]
+    n, m, a = tr.n_w, tr.ng, fixed.size
+    K = np.block([[H, J.T, E.T], [J, np.zeros((m, m + a))], [E, np.zeros((a, m + a))]])
+    rhs = np.concatenate([-lin.grad_f, -lin.g, step.d[fixed]])
+    sol = np.linalg.solve(K, rhs)
+    np.testing.assert_allclose(step.d, sol[:n], atol=1e-9 * max(1.0, np.abs(sol[:n]).max()))
+    np.testing.assert_allclose(step.lam_g, sol[n : n + m], atol=1e-9)
+    np.testing.assert_allclose(step.lam_w[fixed], sol[n + m :], atol=1e-9)
+    # OSQP on the convexified QP (nothing modified: the same QP)
+    qp = s._qp(w, par, lin, lam_g, 1e-14, lam_w, hess)
+    assert s.riccati.n_modified_last == 0
+    res = s.qp_backend.solve(qp, None, lam_g, lam_w)
+    s._recover(res)
+    assert res.status == QpStatus.SOLVED
+    # OSQP (ADMM) is inexact along the uncosted, curvature-free x_N directions: compare
+    # the QP objective (the step may only be better) and the multipliers
+    def model(d):
+        return 0.5 * d @ H @ d + lin.grad_f @ d
+
+    assert model(step.d) <= model(res.d) + 1e-12 * abs(model(res.d))
+    np.testing.assert_allclose(step.lam_g, res.lam_g, atol=1e-7)
+    # a wrong guess (two bound multipliers of the wrong sign: those inputs start free)
+    # is repaired, or refused
+    flipped = lam_w.copy()
+    flipped[fixed[:2]] *= -1
+    AS.max_sweeps = 8
+    again = AS.solve(*args, flipped, lam_g, 1e-14, 1e-6, 1e-6, 1e-11)
+    assert again.d is not None and again.sweeps > 1
+    np.testing.assert_allclose(again.d, step.d, atol=1e-12)
+    AS.max_sweeps = 1
+    refused = AS.solve(*args, flipped, lam_g, 1e-14, 1e-6, 1e-6, 1e-11)
+    assert refused.d is None and refused.reason
+
+
 def _dense_upper(R, Px):
     U = np.zeros((R.n, R.n))
     cols = np.repeat(np.arange(R.n), np.diff(R.P_indptr))
@@ -232,11 +301,15 @@ def _check_against(tr, x0, ref, variant, options):
     return rel, du, sol
 
 
-@pytest.mark.parametrize("variant", ["osqp", "clarabel", "hpipm"])
-def test_sqp_reaches_ipopt_optimum_small(small, variant):
+@pytest.mark.parametrize("variant, active_set", [("osqp", True), ("osqp", False),
+                                                 ("clarabel", False), ("hpipm", False)])
+def test_sqp_reaches_ipopt_optimum_small(small, variant, active_set):
     _, tr, states, refs = small
     for x0, ref in zip(states, refs, strict=True):
-        rel, du, sol = _check_against(tr, x0, ref, variant, TIGHT[variant])
+        rel, du, sol = _check_against(tr, x0, ref, variant,
+                                      {**TIGHT[variant], "active_set_step": active_set})
+        if active_set:
+            assert sol.extras["active_set_steps"] >= 1
         assert rel <= 1e-6 and du <= 1e-4, (rel, du)
         X = tr.simulate(x0, sol.U)
         assert np.max(np.abs(X - sol.X)) < 1e-8  # the plan is dynamically consistent
@@ -248,7 +321,7 @@ def test_fast_path_and_qpsolvers_path_agree(small, variant):
     sols = []
     for fast in (True, False):
         s = SqpSolver(variant)
-        s.setup(tr, {"tol": 1e-9, "fast_path": fast})
+        s.setup(tr, {"tol": 1e-9, "fast_path": fast, **QP_ONLY})
         sols.append(s.solve(states[1], None, None))
     assert all(sol.status == Status.SUCCESS for sol in sols)
     assert abs(sols[0].cost - sols[1].cost) <= 1e-9 * abs(sols[0].cost)
@@ -261,7 +334,7 @@ def test_other_qp_solvers_reach_the_optimum(small, variant):
         pytest.skip(f"{variant} not installed")
     _, tr, states, refs = small
     s = SqpSolver(variant)
-    s.setup(tr, {"tol": 1e-9, "max_iter": 100})
+    s.setup(tr, {"tol": 1e-9, "max_iter": 100, **QP_ONLY})
     sol = s.solve(states[0], None, None)
     assert sol.status.ok
     assert abs(sol.cost - refs[0]["f"]) <= 1e-6 * abs(refs[0]["f"])
@@ -346,14 +419,15 @@ CAPPED_QP = {"osqp": {"max_iter": 1, "polishing": False}, "hpipm": {"iter_max": 
 def test_qp_failure_maps_to_status_and_never_raises(small, variant):
     _, tr, states, _ = small
     s = SqpSolver(variant)
-    s.setup(tr, {"tol": 1e-12, "accept_inexact_qp": False, "qp": CAPPED_QP[variant]})
+    s.setup(tr, {"tol": 1e-12, "accept_inexact_qp": False, "qp": CAPPED_QP[variant],
+                 **QP_ONLY})
     sol = s.solve(states[0], None, None)
     assert not sol.status.ok
     assert sol.status == Status.NUMERICAL_ERROR
     assert "QP" in sol.extras["message"]
     # inexact QPs accepted: the line search judges the steps; still no exception,
     # and no false success
-    s.setup(tr, {"tol": 1e-12, "max_iter": 5, "qp": CAPPED_QP[variant]})
+    s.setup(tr, {"tol": 1e-12, "max_iter": 5, "qp": CAPPED_QP[variant], **QP_ONLY})
     sol = s.solve(states[0], None, None)
     assert not sol.status.ok
 
@@ -495,7 +569,8 @@ def test_hpipm_row_order_and_bad_settings(small):
     sols = {}
     for variant in ("osqp", "hpipm"):
         s = SqpSolver(variant)
-        s.setup(tr, {"tol": 1e-8, **TIGHT[variant]} if variant == "hpipm" else {"tol": 1e-8})
+        s.setup(tr, {**TIGHT[variant], "tol": 1e-8, **QP_ONLY} if variant == "hpipm"
+                else {"tol": 1e-8, **QP_ONLY})
         sols[variant] = s.solve(states[1], None, None)
     assert all(sol.status.ok for sol in sols.values())
     lam = {v: sol.multipliers["lam_g"] for v, sol in sols.items()}
@@ -515,8 +590,10 @@ SLOW_TIGHT = {
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["osqp", "clarabel", "hpipm"])
-def test_sqp_reaches_ipopt_optimum_on_20_instances(variant):
+@pytest.mark.parametrize("variant, active_set", [
+    ("osqp", True), ("osqp", False), ("clarabel", False), ("hpipm", False)],
+    ids=["osqp-active-set", "osqp", "clarabel", "hpipm"])
+def test_sqp_reaches_ipopt_optimum_on_20_instances(variant, active_set):
     """4 states from each of the 5 1D scenarios (N = 30), as the issue asks.
 
     Every instance is solved and reported (scenario, status, iterations, KKT,
@@ -532,7 +609,7 @@ def test_sqp_reaches_ipopt_optimum_on_20_instances(variant):
         for i, x0 in enumerate(states):
             ref = _ipopt_reference(tr, x0)
             s = SqpSolver(variant)
-            s.setup(tr, SLOW_TIGHT[variant])
+            s.setup(tr, {**SLOW_TIGHT[variant], "active_set_step": active_set})
             sol = s.solve(x0, None, None)
             gap = np.abs(sol.U - ref["U"])
             flat_gap = float(gap[-1, flat].max()) if flat else 0.0

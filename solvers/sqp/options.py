@@ -117,6 +117,13 @@ class SqpOptions:
         the rare ill-conditioned QPs of the actuating scenarios; without a second
         solver the step, and often the next ones, would fall back to the old plan);
         ``None`` (default of ``sqp``) switches it off.
+    active_set_step
+        Full SQP with the ``riccati`` convexification: first try to solve each QP
+        by one Riccati sweep with the inputs predicted at a bound fixed there
+        (:mod:`solvers.sqp.active_set`), accepted only if the result satisfies
+        the QP's KKT conditions and every reduced Hessian passes the same pivot
+        test (``>= δ``) as the convexification; otherwise (and with ``False``)
+        the QP goes to the QP solver. ``extras["active_set_steps"]`` counts them.
     """
 
     preset: str = "accurate"
@@ -146,6 +153,7 @@ class SqpOptions:
     rti_initial_sqp: bool = True
     report_kkt: bool = False
     qp_fallback: str | None = None
+    active_set_step: bool = True
 
     @classmethod
     def from_dict(cls, options: dict[str, Any] | None, solver: str) -> SqpOptions:
@@ -181,7 +189,7 @@ class SqpOptions:
                         raise ValueError("a table of QP solver settings")
                     out[name] = dict(val)
                 elif name in ("fast_path", "warm_start", "rti_initial_sqp", "report_kkt",
-                              "accept_inexact_qp",
+                              "accept_inexact_qp", "active_set_step",
                               "adaptive_regularization"):
                     if not isinstance(val, bool):
                         raise ValueError("true or false")

@@ -52,6 +52,7 @@ from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.kkt import KktResidual, kkt_from_arrays
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
+from solvers.sqp.active_set import RiccatiActiveSet
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
 from solvers.sqp.hpipm import HpipmBackend, hpipm_available
@@ -61,6 +62,7 @@ from solvers.sqp.qp import (
     FallbackQpBackend,
     OsqpFastBackend,
     QpData,
+    QpResult,
     QpsolversBackend,
     QpStatus,
     QpStructure,
@@ -143,6 +145,9 @@ class SqpSolver:
         j_idx, j_ptr, _ = self.ev.jac_pattern
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
+        self.active_set: RiccatiActiveSet | None = None
+        if self.riccati is not None and self.opts.active_set_step and self.family == "sqp":
+            self.active_set = RiccatiActiveSet(self.riccati, nlp.lbw, nlp.ubw, n_path)
         self.qp_backend = self._make_backend()
         if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
             self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
@@ -225,12 +230,16 @@ class SqpSolver:
         dbar = np.where(up[idx], nlp.ubw[idx], nlp.lbw[idx]) - w[idx]
         return idx, dbar
 
+    def _hessian(self, w: np.ndarray, par: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
+        lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
+        return self.ev.hessian_nz(w, par, 1.0, lam)
+
     def _qp(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
             lam_g: np.ndarray, delta: float | None = None,
-            lam_w: np.ndarray | None = None) -> QpData:
+            lam_w: np.ndarray | None = None, hess: np.ndarray | None = None) -> QpData:
         nlp, o = self.nlp, self.opts
-        lam = lam_g if o.hessian == "exact" else np.zeros_like(lam_g)
-        hess = self.ev.hessian_nz(w, par, 1.0, lam)
+        if hess is None:
+            hess = self._hessian(w, par, lam_g)
         q = lin.grad_f
         self._act = None
         if self.riccati is not None:
@@ -246,6 +255,32 @@ class SqpSolver:
             Px = self.conv.convexify(hess)
         return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
                       ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
+
+    def _active_set_step(self, w: np.ndarray, lin: Linearization, hess: np.ndarray,
+                         lam_g: np.ndarray, lam_w: np.ndarray, delta: float,
+                         kkt: KktResidual) -> QpResult | None:
+        """The QP's solution by a Riccati sweep on the guessed active set, if it passes.
+
+        See :mod:`solvers.sqp.active_set`; ``None`` sends the QP to the QP solver.
+        The KKT test of the QP runs at ``min(1e-9, 1e-3 · KKT residual)``, so the
+        step is exact relative to the accuracy the SQP still needs.
+        """
+        if self.active_set is None:
+            return None
+        nlp, o = self.nlp, self.opts
+        t0 = time.perf_counter()
+        row_values = None
+        if self.n_path:
+            def row_values(d: np.ndarray) -> np.ndarray:
+                return self.ev.jac_matrix(lin.jac_nz) @ d
+        step = self.active_set.solve(
+            hess, lin.jac_nz, lin.grad_f, lin.g, nlp.lbg - lin.g, nlp.ubg - lin.g,
+            nlp.lbw - w, nlp.ubw - w, w, lam_w, lam_g, delta, o.active_distance,
+            o.active_multiplier, min(1e-9, 1e-3 * kkt.max), row_values)
+        if step.d is None:
+            return None
+        return QpResult(step.d, step.lam_g, step.lam_w, QpStatus.SOLVED, step.sweeps,
+                        t_solve=time.perf_counter() - t0, info={"active_set": 1.0})
 
     def _recover(self, res) -> None:
         """Multipliers of the original QP (the Riccati convexification shifts them)."""
@@ -338,7 +373,7 @@ class SqpSolver:
              t0: float) -> Solution:
         o, nlp, ev = self.opts, self.nlp, self.ev
         timers = dict.fromkeys(TIMERS, 0.0)
-        qp_iters, nu, it, kkt = 0, 0.0, 0, None
+        qp_iters, nu, it, kkt, active_set_steps = 0, 0.0, 0, None, 0
         status, cost = Status.MAX_ITER, float("nan")
         lin = None
         d_prev = None
@@ -366,12 +401,19 @@ class SqpSolver:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
                 break
             tb = time.perf_counter()
-            qp = self._qp(w, par, lin, lam_g, self._delta(kkt), lam_w)
-            t_hess = time.perf_counter() - tb
-            res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
-                                        lam_w if o.warm_start else None)
-            self._recover(res)
-            timers["t_qp_build"] += t_hess + res.t_build
+            delta = self._delta(kkt)
+            hess = self._hessian(w, par, lam_g)
+            res = self._active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
+            if res is None:  # the QP solver
+                qp = self._qp(w, par, lin, lam_g, delta, lam_w, hess)
+                t_hess = time.perf_counter() - tb
+                res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
+                                            lam_w if o.warm_start else None)
+                self._recover(res)
+                res.t_build += t_hess
+            else:
+                active_set_steps += 1
+            timers["t_qp_build"] += res.t_build
             timers["t_qp_solve"] += res.t_solve
             qp_iters += res.iterations
             it += 1
@@ -397,7 +439,8 @@ class SqpSolver:
             lam_g = lam_g + alpha * (res.lam_g - lam_g)
             lam_w = lam_w + alpha * (res.lam_w - lam_w)
             d_prev = None
-        extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu}
+        extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu,
+                                    "active_set_steps": float(active_set_steps)}
         if kkt is not None:
             extras.update(kkt.as_dict())
         if message:
