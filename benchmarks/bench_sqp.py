@@ -8,12 +8,20 @@ speed-up (OSQP / Clarabel updated in place vs rebuilt through qpsolvers) as the
 ratio of median QP build + solve time. SQP runs use ``--preset`` (default
 ``mpc``, the speed preset of :class:`solvers.sqp.options.SqpOptions`).
 
+Full SQP tries every QP first by the Riccati active-set step
+(:mod:`solvers.sqp.active_set`; ``as_mean``: QPs per step solved that way); the
+``(QP solver only)`` rows switch it off, so they measure the QP solver itself,
+and the fast-path ratio of full SQP compares those. ``sqp:osqp (δ ≤ 1e-5)`` is
+the default with the eigenvalue-floor cap ``regularization`` raised from 1e-8 to
+1e-5 (not the default: see the option's documentation).
+
 Part 2 (``--closed-loop``) — closed-loop quality of SQP-RTI against Ipopt over
 seeds on every 1D scenario: violation % and MAE (mean over pools); Ipopt on the
 first ``--ipopt-seeds`` seeds only (it costs ~1 min per 2000-s run), and a
 paired table over those seeds.
 
-Timings are wall-clock on a shared machine: compare ratios within one run.
+Timings are wall-clock on a shared machine: compare ratios within one run;
+``cpu_median_ms`` (process CPU time per step) is less sensitive to other jobs.
 
 Usage::
 
@@ -24,6 +32,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -42,15 +51,39 @@ def solver_configs(qps: list[str], preset: str) -> list[tuple[str, str, dict]]:
     """``(label, registry name, options)`` for every solver of part 1."""
     cfgs: list[tuple[str, str, dict]] = [("casadi:ipopt", "casadi:ipopt", {}),
                                          ("casadi:fatrop", "casadi:fatrop", {})]
+    qp_only = {"active_set_step": False}
     for family in ("sqp", "sqp-rti"):
         for qp in qps:
             cfgs.append((f"{family}:{qp}", f"{family}:{qp}", {"preset": preset}))
+            if family == "sqp" and qp in ("osqp", "clarabel", "hpipm"):
+                cfgs.append((f"sqp:{qp} (QP solver only)", f"sqp:{qp}",
+                             {"preset": preset, **qp_only}))
             if qp in ("osqp", "clarabel"):
                 cfgs.append((f"{family}:{qp} (qpsolvers)", f"{family}:{qp}",
-                             {"preset": preset, "fast_path": False}))
+                             {"preset": preset, "fast_path": False,
+                              **(qp_only if family == "sqp" else {})}))
+        if family == "sqp" and "osqp" in qps:
+            cfgs.append(("sqp:osqp (δ ≤ 1e-5)", "sqp:osqp",
+                         {"preset": preset, "regularization": 1e-5}))
     cfgs.append(("sqp-rti:osqp (riccati)", "sqp-rti:osqp",
                  {"preset": preset, "convexify": "riccati"}))
     return cfgs
+
+
+def _record_cpu(solver) -> list[float]:
+    """Process CPU time of every ``solve`` call (robust to other jobs on the machine)."""
+    cpu: list[float] = []
+    solve = solver.solve
+
+    def timed(*args, **kwargs):
+        c0 = time.process_time()
+        try:
+            return solve(*args, **kwargs)
+        finally:
+            cpu.append(time.process_time() - c0)
+
+    solver.solve = timed
+    return cpu
 
 
 def timing(scenario: str, steps: int, seed: int, qps: list[str], preset: str) -> pd.DataFrame:
@@ -60,14 +93,17 @@ def timing(scenario: str, steps: int, seed: int, qps: list[str], preset: str) ->
     for label, name, opts in solver_configs(qps, preset):
         s = registry.solver(name)
         s.setup(tr, opts)
+        cpu = _record_cpu(s)
         t0 = time.perf_counter()
         trace = run_closed_loop(prob, s, tr, seed=seed, steps=steps)
         wall = time.perf_counter() - t0
         body = trace.iloc[1:]  # step 0 is a cold start for every solver
+        cpu_ms = 1e3 * np.asarray(cpu[1:])
         row = {
             "solver": label,
             "t_median_ms": 1e3 * body["solve_time"].median(),
             "t_p95_ms": 1e3 * body["solve_time"].quantile(0.95),
+            "cpu_median_ms": float(np.median(cpu_ms)) if cpu_ms.size else np.nan,
             "iter_mean": body["iterations"].mean(),
             "iter_max": body["iterations"].max(),
             "failures": int(trace["fallback"].sum()),
@@ -75,6 +111,8 @@ def timing(scenario: str, steps: int, seed: int, qps: list[str], preset: str) ->
         }
         if "extra_qp_iterations" in body:
             row["qp_iter_mean"] = body["extra_qp_iterations"].mean()
+        if "extra_active_set_steps" in body:
+            row["as_mean"] = body["extra_active_set_steps"].mean()
         for key in SPLIT:
             col = f"extra_{key}"
             if col in body:
@@ -84,7 +122,7 @@ def timing(scenario: str, steps: int, seed: int, qps: list[str], preset: str) ->
             if col in body:
                 row[f"{key}_ms"] = 1e3 * body[col].median()
         rows.append(row)
-        print(f"  {label:28s} median {row['t_median_ms']:7.2f} ms  p95 {row['t_p95_ms']:7.2f} ms"
+        print(f"  {label:30s} median {row['t_median_ms']:7.2f} ms  p95 {row['t_p95_ms']:7.2f} ms"
               f"  iters {row['iter_mean']:5.2f}  failures {row['failures']}", flush=True)
     return pd.DataFrame(rows)
 
@@ -93,7 +131,8 @@ def fast_path_speedup(df: pd.DataFrame) -> pd.DataFrame:
     out = []
     for fam in ("sqp", "sqp-rti"):
         for qp in ("osqp", "clarabel"):
-            a = df[df.solver == f"{fam}:{qp}"]
+            a = df[df.solver == (f"{fam}:{qp} (QP solver only)" if fam == "sqp"
+                                 else f"{fam}:{qp}")]
             b = df[df.solver == f"{fam}:{qp} (qpsolvers)"]
             if a.empty or b.empty:
                 continue
@@ -148,8 +187,10 @@ def main() -> None:
     pd.set_option("display.width", 200)
     pd.set_option("display.max_columns", 30)
     if not args.skip_timing:
-        print(f"part 1: 1D {args.scenario}, {args.steps} closed-loop steps, seed {args.seed}")
+        print(f"part 1: 1D {args.scenario}, {args.steps} closed-loop steps, seed {args.seed}; "
+              f"load average at start {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
         df = timing(args.scenario, args.steps, args.seed, qps, args.preset)
+        print(f"load average at the end {os.getloadavg()[0]:.2f}")
         print(df.round(3).to_string(index=False))
         print("\nfast path vs qpsolvers (median per step):")
         print(fast_path_speedup(df).round(3).to_string(index=False))

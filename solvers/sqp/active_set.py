@@ -128,6 +128,30 @@ def _stage_function(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> c
                        [out, ca.vec(K), k, min_piv])
 
 
+def _forward_function(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> ca.Function:
+    """One forward stage: the inputs, the next state and the stage's multipliers."""
+    ns = nx + nu
+    x = ca.SX.sym("x", nx)
+    H = ca.SX.sym("H", H_sp)
+    G = ca.SX.sym("G", G_sp)
+    q = ca.SX.sym("q", ns)
+    c = ca.SX.sym("c", nx)
+    fixed = ca.SX.sym("fixed", nu)
+    dbar = ca.SX.sym("dbar", nu)
+    K = ca.reshape(ca.SX.sym("K", nu * nx), nu, nx)
+    k = ca.SX.sym("k", nu)
+    Pn = ca.reshape(ca.SX.sym("Pn", nx * nx), nx, nx)
+    pn = ca.SX.sym("pn", nx)
+    u = (1 - fixed) * (-K @ x - k) + fixed * dbar
+    z = ca.vertcat(x, u)
+    x_next = G @ z + c
+    lam_gap = -(Pn @ x_next + pn)
+    lam_u = fixed * (-(H @ z + q)[nx:] + G[:, nx:].T @ lam_gap)
+    return ca.Function("riccati_as_forward", [x, H, G, q, c, fixed, dbar, ca.vec(K), k,
+                                              ca.vec(Pn), pn],
+                       [x_next, u, lam_gap, lam_u])
+
+
 class RiccatiActiveSet:
     """Riccati solve of the SQP's QP on a guessed active set (see module docstring).
 
@@ -165,30 +189,41 @@ class RiccatiActiveSet:
         self._H_rows = np.asarray(H_sp.row(), dtype=np.int64)
         self._H_cols = np.repeat(np.arange(ns), np.diff(np.asarray(H_sp.colind())))
         self._G_rows = np.asarray(G_sp.row(), dtype=np.int64)
-        self._G_cols = np.repeat(np.arange(nx + nu), np.diff(np.asarray(G_sp.colind())))
-        stage = _stage_function(nx, nu, H_sp, G_sp)
-        sweep = stage.mapaccum("riccati_as_sweep", N)
-        (compiled,) = compile_functions([sweep], f"riccati_as_{N}_{nx}_{nu}_{H_sp.nnz()}_"
-                                        f"{G_sp.nnz()}")
-        self._sweep = FastCall(compiled)
-        u_idx = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).reshape(-1)
-        self.u_idx = u_idx
-        x_idx = np.concatenate([(np.arange(N)[:, None] * ns + np.arange(nx)).reshape(-1),
-                                N * ns + np.arange(nx)])
-        self.x_idx = x_idx
+        self._G_cols = np.repeat(np.arange(ns), np.diff(np.asarray(G_sp.colind())))
+        # where every stage nonzero comes from in hess_nz / jac_nz (last index: a zero)
+        n_h = rc.h_stage.size
+        h_src = np.full((N + 1, ns, ns), n_h, dtype=np.int64)
+        h_src[rc.h_stage, rc.h_i, rc.h_j] = np.arange(n_h)
+        h_src[rc.h_stage, rc.h_j, rc.h_i] = np.arange(n_h)
+        self._h_take = h_src[:N][:, self._H_rows, self._H_cols].T  # (nnz, N), stage order
+        self._hN_take = h_src[N, :nx, :nx]
+        g_src = np.full((N, nx, ns), rc.n_jnz, dtype=np.int64)
+        g_src[rc.j_stage, rc.j_i, rc.j_j] = rc.j_sel
+        self._g_take = g_src[:, self._G_rows, self._G_cols].T
+        self._hpad = np.zeros(n_h + 1)
+        self._jpad = np.zeros(rc.n_jnz + 1)
+        (sweep, forward) = compile_functions(
+            [_stage_function(nx, nu, H_sp, G_sp).mapaccum("riccati_as_sweep", N),
+             _forward_function(nx, nu, H_sp, G_sp).mapaccum("riccati_as_rollout", N)],
+            f"riccati_as_{N}_{nx}_{nu}_{H_sp.nnz()}_{G_sp.nnz()}")
+        self._sweep = FastCall(sweep)
+        self._forward = FastCall(forward)
+        self.u_idx = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).reshape(-1)
+        self.x_idx = np.concatenate([(np.arange(N)[:, None] * ns + np.arange(nx)).reshape(-1),
+                                     N * ns + np.arange(nx)])
         blk = nx + n_path
         self.path_rows = (nx + np.arange(N)[:, None] * blk + nx + np.arange(n_path)).reshape(-1)
         self.attempts = 0
         self.accepted = 0
 
     # ------------------------------------------------------------- pieces
-    def _stage_numpy(self, k, H, G, q, c, fixed, dbar, P1, p1, delta):
-        """Stage ``k`` with ``R̃`` modified (it failed the pivot test in the compiled sweep)."""
+    def _stage_numpy(self, Hk, Gk, qk, ck, fk, dk, P1, p1, delta):
+        """One stage with ``R̃`` modified (it failed the pivot test in the compiled sweep)."""
         nx = self.nx
-        M = H[k] + G[k].T @ P1 @ G[k]
-        m = q[k] + G[k].T @ (P1 @ c[k] + p1) + M[:, nx:] @ (fixed[k] * dbar[k])
-        free = 1.0 - fixed[k]
-        R = free[:, None] * M[nx:, nx:] * free[None, :] + np.diag(fixed[k])
+        M = Hk + Gk.T @ P1 @ Gk
+        m = qk + Gk.T @ (P1 @ ck + p1) + M[:, nx:] @ (fk * dk)
+        free = 1.0 - fk
+        R = free[:, None] * M[nx:, nx:] * free[None, :] + np.diag(fk)
         S = free[:, None] * M[nx:, :nx]
         r = free * m[nx:]
         mu, V = np.linalg.eigh(R)
@@ -203,52 +238,53 @@ class RiccatiActiveSet:
         P[np.abs(P) < _FLUSH] = 0.0
         return np.concatenate([P.reshape(-1, order="F"), m[:nx] - S.T @ kk]), K, kk
 
-    def _backward(self, H, G, q, c, fixed, dbar, delta):
-        """``(P, p, K, k)`` per stage; ``None`` if the sweep does not settle.
+    def _dense(self, vals, rows, cols, shape):
+        out = np.zeros(shape)
+        out[rows, cols] = vals
+        return out
 
-        A stage whose ``R̃`` fails the pivot test is redone in NumPy with the
-        modification; the fold then runs again with the stages done so far passed
-        through (``skip``), until no stage fails.
+    def _backward(self, data, fixed, dbar, delta):
+        """Per stage (natural order, columns): ``[vec P_k; p_k]``, ``vec K_k``, ``k_k``.
+
+        ``None`` if more than ``max_modified`` stages fail the pivot test. A failed
+        stage is redone in NumPy with the modification; the fold then runs again
+        with the stages done so far passed through (``skip``).
         """
-        N, nx, nu = self.N, self.nx, self.nu
+        N, nx, nu, ns = self.N, self.nx, self.nu, self.ns
+        Hn, Gn, q, c, accN = data
         rev = slice(None, None, -1)  # the fold runs k = N-1 .. 0
-        args = [np.concatenate([H[N][:nx, :nx].reshape(-1, order="F"), q[N][:nx]]),
-                H[:N][:, self._H_rows, self._H_cols][rev].T,
-                G[:, self._G_rows, self._G_cols][rev].T, q[:N][rev].T, c[rev].T,
-                fixed[rev].T, dbar[rev].T]
+        args = [accN, Hn[:, rev], Gn[:, rev], q[:, rev], c[:, rev], fixed[:, rev],
+                dbar[:, rev]]
         skip = np.zeros(N)
         over = np.zeros((nx * nx + nx, N))
         mods: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for _ in range(self.max_modified + 1):
             acc, K, kk, piv = self._sweep(*args, skip, over)
-            acc = acc.reshape(N, nx * nx + nx).copy()  # row j: stage k = N-1-j
+            acc = acc.reshape(N, nx * nx + nx).T.copy()  # column j: stage k = N-1-j
             bad = np.flatnonzero((piv < delta) & (skip == 0))
             if bad.size == 0:
                 break
             j = int(bad[0])
-            prev = args[0] if j == 0 else acc[j - 1]
-            out, Kj, kj = self._stage_numpy(N - 1 - j, H, G, q, c, fixed, dbar,
-                                            prev[: nx * nx].reshape(nx, nx, order="F"),
-                                            prev[nx * nx :], delta)
+            k = N - 1 - j
+            prev = accN if j == 0 else acc[:, j - 1]
+            out, Kj, kj = self._stage_numpy(
+                self._dense(Hn[:, k], self._H_rows, self._H_cols, (ns, ns)),
+                self._dense(Gn[:, k], self._G_rows, self._G_cols, (nx, ns)), q[:, k],
+                c[:, k], fixed[:, k], dbar[:, k], prev[: nx * nx].reshape(nx, nx, order="F"),
+                prev[nx * nx :], delta)
             skip[: j + 1] = 1.0
-            over[:, :j] = acc[:j].T
+            over[:, :j] = acc[:, :j]
             over[:, j] = out
             mods[j] = (Kj, kj)
         else:
             return None
-        K = K.reshape(N, nx, nu).transpose(0, 2, 1).copy()
-        kk = kk.reshape(N, nu).copy()
+        K = K.reshape(N, nu * nx).T.copy()
+        kk = kk.reshape(N, nu).T.copy()
         for j, (Kj, kj) in mods.items():
-            K[j], kk[j] = Kj, kj
+            K[:, j] = Kj.reshape(-1, order="F")
+            kk[:, j] = kj
         self.n_modified_last = len(mods)
-        Ps = np.empty((N + 1, nx, nx))
-        ps = np.empty((N + 1, nx))
-        Ps[N] = H[N][:nx, :nx]
-        ps[N] = q[N][:nx]
-        acc = acc[rev]
-        Ps[:N] = acc[:, : nx * nx].reshape(N, nx, nx).transpose(0, 2, 1)
-        ps[:N] = acc[:, nx * nx :]
-        return Ps, ps, K[rev], kk[rev]
+        return acc[:, rev], K[:, rev], kk[:, rev]
 
     # ----------------------------------------------------------------- use
     def solve(self, hess_nz: np.ndarray, jac_nz: np.ndarray, grad: np.ndarray,
@@ -280,48 +316,46 @@ class RiccatiActiveSet:
         at_up = ((ubw[ui] - w[ui]) <= active_distance) & (lam_w[ui] >= -active_multiplier)
         at_lo = ((w[ui] - lbw[ui]) <= active_distance) & (lam_w[ui] <= active_multiplier) \
             & ~at_up
-        # stage data (as in the convexifier)
-        H = np.zeros((N + 1, ns, ns))
-        H[rc.h_stage, rc.h_i, rc.h_j] = hess_nz
-        H[rc.h_stage, rc.h_j, rc.h_i] = hess_nz
-        G = np.zeros((N, nx, ns))
-        G[rc.j_stage, rc.j_i, rc.j_j] = -jac_nz[rc.j_sel]
-        G[np.abs(G) < _FLUSH] = 0.0
-        H[np.abs(H) < _FLUSH] = 0.0
-        c = -g[rc.dyn_rows].reshape(N, nx)
-        q = np.zeros((N + 1, ns))
-        q[:N] = grad[: N * ns].reshape(N, ns)
-        q[N, :nx] = grad[N * ns :]
+        # stage data on the compiled functions' patterns (columns: stages)
+        hp, jp = self._hpad, self._jpad
+        hp[:-1] = hess_nz
+        jp[:-1] = jac_nz
+        Hn = hp[self._h_take]
+        Gn = -jp[self._g_take]
+        Hn[np.abs(Hn) < _FLUSH] = 0.0
+        Gn[np.abs(Gn) < _FLUSH] = 0.0
+        q = grad[: N * ns].reshape(N, ns).T
+        c = -g[rc.dyn_rows].reshape(N, nx).T
+        accN = np.concatenate([hp[self._hN_take].reshape(-1, order="F"), grad[N * ns :]])
+        data = (Hn, Gn, q, c, accN)
         lb_u, ub_u = lb[ui], ub[ui]
+        d = np.empty(w.size)
         for sweep in range(1, self.max_sweeps + 1):
             fixed = (at_up | at_lo).astype(float)
             dbar = np.where(at_up, ub_u, np.where(at_lo, lb_u, 0.0))
-            out = self._backward(H, G, q, c, fixed.reshape(N, nu), dbar.reshape(N, nu), delta)
+            F, D = fixed.reshape(N, nu).T, dbar.reshape(N, nu).T
+            out = self._backward(data, F, D, delta)
             if out is None:
                 return ActiveSetStep(None, sweeps=sweep, reason="too many modified stages")
-            Ps, ps, K, kk = out
-            # forward
-            X = np.empty((N + 1, nx))
-            U = np.empty((N, nu))
-            X[0] = lg[:nx]  # the initial-value rows fix d_x0
-            fx = fixed.reshape(N, nu)
-            db = dbar.reshape(N, nu)
-            for k in range(N):
-                U[k] = (1.0 - fx[k]) * (-K[k] @ X[k] - kk[k]) + fx[k] * db[k]
-                X[k + 1] = G[k, :, :nx] @ X[k] + G[k, :, nx:] @ U[k] + c[k]
-            d = np.concatenate([np.hstack([X[:N], U]).reshape(-1), X[N]])
+            acc, K, kk = out  # natural stage order
+            Pn = np.hstack([acc[:, 1:], accN[:, None]])
+            x0 = lg[:nx]  # the initial-value rows fix d_x0
+            X, U, lam_gap, lam_u = self._forward(x0, Hn, Gn, q, c, F, D, K, kk,
+                                                 Pn[: nx * nx], Pn[nx * nx :])
+            X = X.reshape(N, nx)
+            stages = d[: N * ns].reshape(N, ns)
+            stages[0, :nx] = x0
+            stages[1:, :nx] = X[:-1]
+            stages[:, nx:] = U.reshape(N, nu)
+            d[N * ns :] = X[-1]
             if not np.all(np.isfinite(d)):
                 return ActiveSetStep(None, sweeps=sweep, reason="non-finite step")
-            # multipliers from stationarity
-            lam_gap = -(np.einsum("kij,kj->ki", Ps[1:], X[1:]) + ps[1:])
-            Z = np.hstack([X[:N], U])
-            Hz_q = np.einsum("kij,kj->ki", H[:N], Z) + q[:N]
-            lam_u = -Hz_q[:, nx:] + np.einsum("kiu,ki->ku", G[:, :, nx:], lam_gap)
-            lam_u = (lam_u * fx).reshape(-1)
+            lam_u = lam_u.copy()
             # KKT test of the QP
             du = d[ui]
-            viol_up = ~(at_up | at_lo) & (du > ub_u + tol)
-            viol_lo = ~(at_up | at_lo) & (du < lb_u - tol)
+            free = ~(at_up | at_lo)
+            viol_up = free & (du > ub_u + tol)
+            viol_lo = free & (du < lb_u - tol)
             wrong_up = at_up & (lam_u < -tol)
             wrong_lo = at_lo & (lam_u > tol)
             dx = d[xi]
@@ -338,10 +372,11 @@ class RiccatiActiveSet:
                 lam_w_out[ui] = np.where(at_up, np.maximum(lam_u, 0.0),
                                          np.where(at_lo, np.minimum(lam_u, 0.0), 0.0))
                 lam_g_out = np.zeros(g.size)
-                lam_g_out[:nx] = -(Ps[0] @ X[0] + ps[0])
-                lam_g_out[rc.dyn_rows] = lam_gap.reshape(-1)
+                P0 = acc[: nx * nx, 0].reshape(nx, nx, order="F")
+                lam_g_out[:nx] = -(P0 @ x0 + acc[nx * nx :, 0])
+                lam_g_out[rc.dyn_rows] = lam_gap
                 self.accepted += 1
-                return ActiveSetStep(d, lam_g_out, lam_w_out, sweep)
+                return ActiveSetStep(d.copy(), lam_g_out, lam_w_out, sweep)
             at_up = (at_up & ~wrong_up) | viol_up
             at_lo = (at_lo & ~wrong_lo) | viol_lo
         return ActiveSetStep(None, sweeps=self.max_sweeps, reason="active set not found")
