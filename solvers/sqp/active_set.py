@@ -70,18 +70,18 @@ class ActiveSetStep:
     reason: str = ""
 
 
+def _stage_data(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> tuple[ca.SX, ...]:
+    """Symbols of one stage: ``H_k``, ``G_k`` (on their patterns), ``q_k``, ``c_k``, mask, ``d̄``."""
+    return (ca.SX.sym("H", H_sp), ca.SX.sym("G", G_sp), ca.SX.sym("q", nx + nu),
+            ca.SX.sym("c", nx), ca.SX.sym("fixed", nu), ca.SX.sym("dbar", nu))
+
+
 def _stage_function(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> ca.Function:
     """One backward Riccati stage with masked (fixed) inputs, as an SX function."""
-    ns = nx + nu
     acc = ca.SX.sym("acc", nx * nx + nx)
     P1 = ca.reshape(acc[: nx * nx], nx, nx)
     p1 = acc[nx * nx :]
-    H = ca.SX.sym("H", H_sp)
-    G = ca.SX.sym("G", G_sp)
-    q = ca.SX.sym("q", ns)
-    c = ca.SX.sym("c", nx)
-    fixed = ca.SX.sym("fixed", nu)
-    dbar = ca.SX.sym("dbar", nu)
+    H, G, q, c, fixed, dbar = _stage_data(nx, nu, H_sp, G_sp)
     skip = ca.SX.sym("skip")
     acc_over = ca.SX.sym("acc_over", nx * nx + nx)
     M = ca.densify(H + G.T @ P1 @ G)
@@ -130,14 +130,8 @@ def _stage_function(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> c
 
 def _forward_function(nx: int, nu: int, H_sp: ca.Sparsity, G_sp: ca.Sparsity) -> ca.Function:
     """One forward stage: the inputs, the next state and the stage's multipliers."""
-    ns = nx + nu
     x = ca.SX.sym("x", nx)
-    H = ca.SX.sym("H", H_sp)
-    G = ca.SX.sym("G", G_sp)
-    q = ca.SX.sym("q", ns)
-    c = ca.SX.sym("c", nx)
-    fixed = ca.SX.sym("fixed", nu)
-    dbar = ca.SX.sym("dbar", nu)
+    H, G, q, c, fixed, dbar = _stage_data(nx, nu, H_sp, G_sp)
     K = ca.reshape(ca.SX.sym("K", nu * nx), nu, nx)
     k = ca.SX.sym("k", nu)
     Pn = ca.reshape(ca.SX.sym("Pn", nx * nx), nx, nx)
