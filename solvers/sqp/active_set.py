@@ -53,6 +53,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import lapack
 
 from mpcbench.codegen import compile_functions
 from mpcbench.fastcall import FastCall
@@ -173,6 +174,7 @@ class RiccatiActiveSet:
         self.max_sweeps = max_sweeps
         self.max_modified = max_modified
         self.n_modified_last = 0
+        self._last_stage_modified = False
         self.lbw, self.ubw = lbw, ubw
         # stage patterns (union over stages) of H_k (both triangles) and G_k
         st = rc.h_stage < N
@@ -211,8 +213,12 @@ class RiccatiActiveSet:
         self.accepted = 0
 
     # ------------------------------------------------------------- pieces
-    def _stage_numpy(self, Hk, Gk, qk, ck, fk, dk, P1, p1, delta):
-        """One stage with ``R̃`` modified (it failed the pivot test in the compiled sweep)."""
+    def _stage_numpy(self, Hk, Gk, qk, ck, fk, dk, P1, p1, delta, test=False):
+        """One stage with ``R̃`` modified (it failed the pivot test in the compiled sweep).
+
+        ``test``: apply the pivot test here and modify only if it fails; returns
+        whether it did as a fourth value.
+        """
         nx = self.nx
         M = Hk + Gk.T @ P1 @ Gk
         m = qk + Gk.T @ (P1 @ ck + p1) + M[:, nx:] @ (fk * dk)
@@ -220,17 +226,23 @@ class RiccatiActiveSet:
         R = free[:, None] * M[nx:, nx:] * free[None, :] + np.diag(fk)
         S = free[:, None] * M[nx:, :nx]
         r = free * m[nx:]
-        mu, V = np.linalg.eigh(R)
-        good = mu >= delta
-        R = (V * np.where(good, mu, np.maximum(np.abs(mu), delta))) @ V.T
-        Vb = V[:, ~good]
-        S = S - Vb @ (Vb.T @ S)  # decouple the modified directions (as in riccati.py)
+        modify = True
+        if test:
+            L, info = lapack.dpotrf(R, lower=1, clean=1)
+            modify = info != 0 or L.diagonal().min() ** 2 < delta
+        if modify:
+            mu, V = np.linalg.eigh(R)
+            good = mu >= delta
+            R = (V * np.where(good, mu, np.maximum(np.abs(mu), delta))) @ V.T
+            Vb = V[:, ~good]
+            S = S - Vb @ (Vb.T @ S)  # decouple the modified directions (as in riccati.py)
         K = np.linalg.solve(R, S)
         kk = np.linalg.solve(R, r)
         P = M[:nx, :nx] - S.T @ K
         P = 0.5 * (P + P.T)
         P[np.abs(P) < _FLUSH] = 0.0
-        return np.concatenate([P.reshape(-1, order="F"), m[:nx] - S.T @ kk]), K, kk
+        out = np.concatenate([P.reshape(-1, order="F"), m[:nx] - S.T @ kk])
+        return (out, K, kk, modify) if test else (out, K, kk)
 
     def _dense(self, vals, rows, cols, shape):
         out = np.zeros(shape)
@@ -252,6 +264,18 @@ class RiccatiActiveSet:
         skip = np.zeros(N)
         over = np.zeros((nx * nx + nx, N))
         mods: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        n_mod, last_mod = 0, False
+        if self._last_stage_modified:  # likely again: do it here, one fold pass saved
+            out, Kj, kj, modified = self._stage_numpy(
+                self._dense(Hn[:, N - 1], self._H_rows, self._H_cols, (ns, ns)),
+                self._dense(Gn[:, N - 1], self._G_rows, self._G_cols, (nx, ns)),
+                q[:, N - 1], c[:, N - 1], fixed[:, N - 1], dbar[:, N - 1],
+                accN[: nx * nx].reshape(nx, nx, order="F"), accN[nx * nx :], delta, test=True)
+            skip[0] = 1.0
+            over[:, 0] = out
+            mods[0] = (Kj, kj)
+            n_mod += int(modified)
+            last_mod = modified
         for _ in range(self.max_modified + 1):
             acc, K, kk, piv = self._sweep(*args, skip, over)
             acc = acc.reshape(N, nx * nx + nx).T.copy()  # column j: stage k = N-1-j
@@ -270,6 +294,8 @@ class RiccatiActiveSet:
             over[:, :j] = acc[:, :j]
             over[:, j] = out
             mods[j] = (Kj, kj)
+            n_mod += 1
+            last_mod = last_mod or j == 0
         else:
             return None
         K = K.reshape(N, nu * nx).T.copy()
@@ -277,7 +303,8 @@ class RiccatiActiveSet:
         for j, (Kj, kj) in mods.items():
             K[:, j] = Kj.reshape(-1, order="F")
             kk[:, j] = kj
-        self.n_modified_last = len(mods)
+        self.n_modified_last = n_mod
+        self._last_stage_modified = last_mod
         return acc[:, rev], K[:, rev], kk[:, rev]
 
     # ----------------------------------------------------------------- use

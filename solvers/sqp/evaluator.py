@@ -46,10 +46,21 @@ class NlpEvaluator:
         self._hess = FastCall(fns["hess_lag"])
         self.jac_pattern = csc_pattern(fns["jac_g"].sparsity_out(0))
         self.hess_sparsity = fns["hess_lag"].sparsity_out(0)
+        self._jac_reused: sp.csc_matrix | None = None
 
     def jac_matrix(self, nz: np.ndarray) -> sp.csc_matrix:
         idx, ptr, shape = self.jac_pattern
         return sp.csc_matrix((nz, idx, ptr), shape=shape)
+
+    def jac_view(self, nz: np.ndarray) -> sp.csc_matrix:
+        """``J_g`` with nonzeros ``nz`` in one reused matrix (no construction per call).
+
+        For transient use only: the next call overwrites it.
+        """
+        if self._jac_reused is None:
+            self._jac_reused = self.jac_matrix(np.zeros(self.jac_pattern[0].size))
+        self._jac_reused.data[:] = nz
+        return self._jac_reused
 
     def objective(self, w: np.ndarray, par: np.ndarray) -> float:
         return float(self._f(w, par)[0][0])

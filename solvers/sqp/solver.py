@@ -218,7 +218,7 @@ class SqpSolver:
     def _kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
              lam_w: np.ndarray) -> KktResidual:
         nlp = self.nlp
-        return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_matrix(lin.jac_nz), lam_g,
+        return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_view(lin.jac_nz), lam_g,
                                lam_w, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
 
     def _active(self, w: np.ndarray, lam_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -272,7 +272,7 @@ class SqpSolver:
         row_values = None
         if self.n_path:
             def row_values(d: np.ndarray) -> np.ndarray:
-                return self.ev.jac_matrix(lin.jac_nz) @ d
+                return self.ev.jac_view(lin.jac_nz) @ d
         step = self.active_set.solve(
             hess, lin.jac_nz, lin.grad_f, lin.g, nlp.lbg - lin.g, nlp.ubg - lin.g,
             nlp.lbw - w, nlp.ubw - w, w, lam_w, lam_g, delta, o.active_distance,
