@@ -581,11 +581,19 @@ def test_hpipm_row_order_and_bad_settings(small):
 
 
 # ------------------------------------------------------------------ slow
+#: proximal curvature on the inputs predicted at a bound, and the multiplier above
+#: which a bound counts as predicted active: at the 1SA/2SA optima the reduced
+#: Hessian has negative curvature down to about -3 along gate flows held at zero,
+#: some with multipliers between 1e-10 and 1e-6; with the defaults (1, 1e-6) the
+#: Riccati convexification clips that curvature at the solution itself, so SQP
+#: converges only linearly there (1SA #1, #3 and 2SA #2, #3 at the iteration limit
+#: with KKT 1e-7..1e-4 and Ipopt's cost, for OSQP and Clarabel alike)
+SLOW_PROXIMAL = {"active_curvature": 100.0, "active_multiplier": 1e-10}
 SLOW_TIGHT = {
-    "osqp": {**TIGHT["osqp"], "max_iter": 500, "acceptable_tol": 1e-11,
+    "osqp": {**TIGHT["osqp"], "max_iter": 500, "acceptable_tol": 1e-11, **SLOW_PROXIMAL,
              "qp": {"max_iter": 100000, "eps_abs": 1e-10, "eps_rel": 1e-10}},
-    "clarabel": {**TIGHT["clarabel"], "max_iter": 500},
-    "hpipm": {**TIGHT["hpipm"], "max_iter": 500},
+    "clarabel": {**TIGHT["clarabel"], "max_iter": 500, **SLOW_PROXIMAL},
+    "hpipm": {**TIGHT["hpipm"], "max_iter": 500, **SLOW_PROXIMAL},
 }
 
 
