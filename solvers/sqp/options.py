@@ -59,13 +59,28 @@ class SqpOptions:
         Full SQP only: the floor used is ``max(regularization_min,
         min(regularization, KKT residual))``, so it vanishes near a solution
         (the flat ``r_r u⁴/4`` robot-effort direction keeps its exact curvature).
+        Measured on the 1D canal (closed loop, ``mpc`` preset, 60 steps): a cap of
+        ``1e-5`` instead of ``1e-8`` cuts full-SQP iterations per step from ~8 to
+        ~3 on ``1S`` (the last stage's robot velocity, clipped to ``1e-8``, is sent
+        to its bound by an exact QP solve and the line search then cuts the
+        whole step), but costs one failed step of 60 on ``2SA`` (none with
+        ``1e-8``); ``1e-6``/``1e-7`` do not help and ``1e-4`` fails 14 of 60 on
+        ``2SA``. So the default stays ``1e-8``.
     active_curvature, active_multiplier, active_distance
         ``riccati`` only: a variable whose bound multiplier exceeds
         ``active_multiplier`` and that lies within ``active_distance`` of that
         bound gets the proximal term ``½ ρ (d_i − d̄_i)²`` with ``ρ =
         active_curvature`` (``0`` disables it): exact when the bound stays
         active, it keeps negative curvature blocked by active bounds (gate flows
-        at zero) from forcing a modification.
+        at zero) from forcing a modification. At some 1SA/2SA optima the
+        reduced Hessian has curvature down to about −3 along flows held at zero,
+        some with multipliers below 1e-6, so the defaults leave it to the
+        modification and the QP-solver path converges only linearly there
+        (``tests/test_sqp.py``: the 20-instance test uses 100 and 1e-10); the
+        active-set step eliminates the fixed inputs and does not depend on
+        ``active_curvature``. Larger values were not made the default: on the
+        2SA closed loop they cut failed steps of the QP-solver path from 13 to 3
+        of 60 but gave one (instead of none) with the active-set step.
     globalization
         ``"merit"``: backtracking (Armijo) line search on the ℓ1 merit function
         ``φ(w) = f(w) + ν ‖c(w)‖₁``; ``"none"``: full steps.
