@@ -52,14 +52,17 @@ from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.kkt import KktResidual, kkt_from_arrays
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
+from solvers.sqp.active_set import RiccatiActiveSet
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
+from solvers.sqp.hpipm import HpipmBackend, hpipm_available
 from solvers.sqp.options import SqpOptions
 from solvers.sqp.qp import (
     ClarabelFastBackend,
     FallbackQpBackend,
     OsqpFastBackend,
     QpData,
+    QpResult,
     QpsolversBackend,
     QpStatus,
     QpStructure,
@@ -77,11 +80,13 @@ TIMERS = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 
 
 def _qpsolvers_available() -> list[str]:
+    """QP solvers reachable here: qpsolvers' and HPIPM (through CasADi's ``conic``)."""
     try:
         import qpsolvers
+        names = list(qpsolvers.available_solvers)
     except ImportError:
-        return []
-    return list(qpsolvers.available_solvers)
+        names = []
+    return names + (["hpipm"] if hpipm_available() else [])
 
 
 class SqpSolver:
@@ -91,8 +96,11 @@ class SqpSolver:
     #: ``highs`` is not offered: HiGHS' QP solver (through qpsolvers 4.13, HiGHS
     #: 1.16) returns no solution already on the first convexified QP of the canal
     #: (an empty failure status, with either convexification)
-    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp")
-    description = "SQP (convexified exact Hessian, l1-merit line search) with qpsolvers QPs"
+    #: ``hpipm`` goes through CasADi's ``conic`` interface (:mod:`solvers.sqp.hpipm`),
+    #: the others through qpsolvers
+    variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "hpipm")
+    description = ("SQP (convexified exact Hessian, l1-merit line search) with qpsolvers "
+                   "or HPIPM QPs")
 
     def __init__(self, variant: str = "osqp"):
         if variant not in self.variants:
@@ -100,8 +108,8 @@ class SqpSolver:
                               + ", ".join(self.variants))
         if variant not in _qpsolvers_available():
             raise SolverUnavailableError(
-                f"{self.family}:{variant} needs the QP solver {variant!r}, which qpsolvers "
-                f"does not find here; available: {', '.join(self.available_variants())}")
+                f"{self.family}:{variant} needs the QP solver {variant!r}, which is not "
+                f"installed here; available: {', '.join(self.available_variants())}")
         self.variant = variant
         self.name = f"{self.family}:{variant}"
         self._last: dict[str, np.ndarray] | None = None
@@ -123,8 +131,9 @@ class SqpSolver:
         self.nlp = nlp = transcription
         self.ev = NlpEvaluator(nlp)
         self.riccati: RiccatiConvexifier | None = None
+        #: path inequalities per stage (layout of the transcription)
+        self.n_path = n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
         if self.opts.convexify == "riccati":
-            n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
             with contextlib.suppress(StructureError):  # not stage-wise: block clipping
                 self.riccati = RiccatiConvexifier(
                     nlp.N, nlp.nx, nlp.nu, n_path, self.ev.hess_sparsity,
@@ -136,8 +145,11 @@ class SqpSolver:
         j_idx, j_ptr, _ = self.ev.jac_pattern
         self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
                                      j_idx, j_ptr)
+        self.active_set: RiccatiActiveSet | None = None
+        if self.riccati is not None and self.opts.active_set_step and self.family == "sqp":
+            self.active_set = RiccatiActiveSet(self.riccati, nlp.lbw, nlp.ubw, n_path)
         self.qp_backend = self._make_backend()
-        if isinstance(self.qp_backend, OsqpFastBackend | FallbackQpBackend):
+        if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
             self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
                                                and self.opts.globalization == "merit")
         self._last = None
@@ -156,6 +168,8 @@ class SqpSolver:
         """The QP backend of ``solver`` with the preset's settings and ``user``'s on top."""
         opts, s, nlp = self.opts, self.structure, self.nlp
         qp = {**preset_settings(opts.preset, self.family, solver), **user}
+        if solver == "hpipm":  # always on the fixed patterns (no qpsolvers path)
+            return HpipmBackend(s, qp, nlp.N, nlp.nx, nlp.nu, self.n_path)
         if opts.fast_path and solver == "osqp":
             return OsqpFastBackend(s, qp)
         if opts.fast_path and solver == "clarabel":
@@ -204,7 +218,7 @@ class SqpSolver:
     def _kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
              lam_w: np.ndarray) -> KktResidual:
         nlp = self.nlp
-        return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_matrix(lin.jac_nz), lam_g,
+        return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_view(lin.jac_nz), lam_g,
                                lam_w, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
 
     def _active(self, w: np.ndarray, lam_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -216,12 +230,16 @@ class SqpSolver:
         dbar = np.where(up[idx], nlp.ubw[idx], nlp.lbw[idx]) - w[idx]
         return idx, dbar
 
+    def _hessian(self, w: np.ndarray, par: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
+        lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
+        return self.ev.hessian_nz(w, par, 1.0, lam)
+
     def _qp(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
             lam_g: np.ndarray, delta: float | None = None,
-            lam_w: np.ndarray | None = None) -> QpData:
+            lam_w: np.ndarray | None = None, hess: np.ndarray | None = None) -> QpData:
         nlp, o = self.nlp, self.opts
-        lam = lam_g if o.hessian == "exact" else np.zeros_like(lam_g)
-        hess = self.ev.hessian_nz(w, par, 1.0, lam)
+        if hess is None:
+            hess = self._hessian(w, par, lam_g)
         q = lin.grad_f
         self._act = None
         if self.riccati is not None:
@@ -237,6 +255,32 @@ class SqpSolver:
             Px = self.conv.convexify(hess)
         return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
                       ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
+
+    def _active_set_step(self, w: np.ndarray, lin: Linearization, hess: np.ndarray,
+                         lam_g: np.ndarray, lam_w: np.ndarray, delta: float,
+                         kkt: KktResidual) -> QpResult | None:
+        """The QP's solution by a Riccati sweep on the guessed active set, if it passes.
+
+        See :mod:`solvers.sqp.active_set`; ``None`` sends the QP to the QP solver.
+        The KKT test of the QP runs at ``min(1e-9, 1e-3 · KKT residual)``, so the
+        step is exact relative to the accuracy the SQP still needs.
+        """
+        if self.active_set is None:
+            return None
+        nlp, o = self.nlp, self.opts
+        t0 = time.perf_counter()
+        row_values = None
+        if self.n_path:
+            def row_values(d: np.ndarray) -> np.ndarray:
+                return self.ev.jac_view(lin.jac_nz) @ d
+        step = self.active_set.solve(
+            hess, lin.jac_nz, lin.grad_f, lin.g, nlp.lbg - lin.g, nlp.ubg - lin.g,
+            nlp.lbw - w, nlp.ubw - w, w, lam_w, lam_g, delta, o.active_distance,
+            o.active_multiplier, min(1e-9, 1e-3 * kkt.max), row_values)
+        if step.d is None:
+            return None
+        return QpResult(step.d, step.lam_g, step.lam_w, QpStatus.SOLVED, step.sweeps,
+                        t_solve=time.perf_counter() - t0, info={"active_set": 1.0})
 
     def _recover(self, res) -> None:
         """Multipliers of the original QP (the Riccati convexification shifts them)."""
@@ -329,7 +373,7 @@ class SqpSolver:
              t0: float) -> Solution:
         o, nlp, ev = self.opts, self.nlp, self.ev
         timers = dict.fromkeys(TIMERS, 0.0)
-        qp_iters, nu, it, kkt = 0, 0.0, 0, None
+        qp_iters, nu, it, kkt, active_set_steps = 0, 0.0, 0, None, 0
         status, cost = Status.MAX_ITER, float("nan")
         lin = None
         d_prev = None
@@ -357,12 +401,19 @@ class SqpSolver:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
                 break
             tb = time.perf_counter()
-            qp = self._qp(w, par, lin, lam_g, self._delta(kkt), lam_w)
-            t_hess = time.perf_counter() - tb
-            res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
-                                        lam_w if o.warm_start else None)
-            self._recover(res)
-            timers["t_qp_build"] += t_hess + res.t_build
+            delta = self._delta(kkt)
+            hess = self._hessian(w, par, lam_g)
+            res = self._active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
+            if res is None:  # the QP solver
+                qp = self._qp(w, par, lin, lam_g, delta, lam_w, hess)
+                t_hess = time.perf_counter() - tb
+                res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
+                                            lam_w if o.warm_start else None)
+                self._recover(res)
+                res.t_build += t_hess
+            else:
+                active_set_steps += 1
+            timers["t_qp_build"] += res.t_build
             timers["t_qp_solve"] += res.t_solve
             qp_iters += res.iterations
             it += 1
@@ -388,7 +439,8 @@ class SqpSolver:
             lam_g = lam_g + alpha * (res.lam_g - lam_g)
             lam_w = lam_w + alpha * (res.lam_w - lam_w)
             d_prev = None
-        extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu}
+        extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu,
+                                    "active_set_steps": float(active_set_steps)}
         if kkt is not None:
             extras.update(kkt.as_dict())
         if message:
@@ -400,7 +452,8 @@ class SqpRtiSolver(SqpSolver):
     """SQP real-time iteration: one QP per control step (see module docstring)."""
 
     family = "sqp-rti"
-    description = "SQP real-time iteration (one convexified QP per step) with qpsolvers QPs"
+    description = ("SQP real-time iteration (one convexified QP per step) with qpsolvers "
+                   "or HPIPM QPs")
     #: block-wise clipping: one undamped step per sample, so the more conservative
     #: curvature (no line search to catch an over-long exact-Newton step along the
     #: flat robot-effort direction) and the cheaper preparation
