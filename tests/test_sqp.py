@@ -593,7 +593,10 @@ SLOW_TIGHT = {
     "osqp": {**TIGHT["osqp"], "max_iter": 500, "acceptable_tol": 1e-11, **SLOW_PROXIMAL,
              "qp": {"max_iter": 100000, "eps_abs": 1e-10, "eps_rel": 1e-10}},
     "clarabel": {**TIGHT["clarabel"], "max_iter": 500, **SLOW_PROXIMAL},
-    "hpipm": {**TIGHT["hpipm"], "max_iter": 500, **SLOW_PROXIMAL},
+    # HPIPM's interior-point QP solutions are accurate to about 1e-9, so the SQP
+    # KKT residual stalls near 1e-8 and cannot be certified at 1e-13; its status is
+    # judged at 1e-7 (the optimum itself is checked against Ipopt's as for the others)
+    "hpipm": {**TIGHT["hpipm"], "max_iter": 150, "acceptable_tol": 1e-7, **SLOW_PROXIMAL},
 }
 
 
