@@ -12,15 +12,18 @@ Environment
 ``MPCBENCH_CC``
     Compiler command (default ``gcc``, then ``cc``). ``none`` disables compilation.
 ``MPCBENCH_CFLAGS``
-    Flags (default ``-O3 -march=native -fPIC -shared``; a compiler that rejects
-    them is retried with the portable ``-O2 -fPIC -shared``). ``-march=native``
-    lets gcc vectorise the long vector loops of the generated code: on the canal
-    (1D ``1S``, N = 30) 810-dimensional GMRES with k = 10 takes 52 µs instead of
-    109 µs, the C/GMRES residual 20 µs instead of 22 µs. (``-fno-semantic-
-    interposition`` would make the residual faster still, 18 µs, but the whole
-    update slower, as the inlined stage functions bloat it.) A ``-march=native``
-    library runs only on CPUs like this one, so the cache key then includes the
-    CPU's model and feature flags.
+    Flags for every library (default: as the caller asks, see below).
+
+Flags. By default ``-O2 -fPIC -shared`` (:data:`PORTABLE_FLAGS`). A caller whose
+code is dominated by long vector loops asks for :data:`VECTOR_FLAGS`
+(``-O3 -march=native``): the C/GMRES update does, where on the canal (1D ``1S``,
+N = 30) 810-dimensional GMRES with k = 10 takes 52 µs instead of 109 µs. The NLP
+functions of the other backends are compiled at ``-O2``: ``-O3 -march=native``
+made the default test run from an empty cache about a third slower (its time is
+mostly compilation), and no speed-up of those backends has been measured. A compiler that
+rejects ``-march=native`` is retried with the portable flags. A
+``-march=native`` library runs only on CPUs like this one, so the cache key then
+includes the CPU's model and feature flags.
 """
 
 from __future__ import annotations
@@ -36,8 +39,10 @@ from pathlib import Path
 
 import casadi as ca
 
-_DEFAULT_FLAGS = "-O3 -march=native -fPIC -shared"
-_PORTABLE_FLAGS = "-O2 -fPIC -shared"
+#: the default flags
+PORTABLE_FLAGS = "-O2 -fPIC -shared"
+#: for code dominated by long vector loops (vectorised for this CPU)
+VECTOR_FLAGS = "-O3 -march=native -fPIC -shared"
 _warned_no_compiler = False
 
 
@@ -87,17 +92,20 @@ def cpu_fingerprint() -> str:
         return platform.machine() + platform.processor()
 
 
-def compile_source(source: str, name: str) -> Path | None:
-    """Compile C ``source`` into a cached shared library; ``None`` without a compiler."""
+def compile_source(source: str, name: str, flags: str = PORTABLE_FLAGS) -> Path | None:
+    """Compile C ``source`` into a cached shared library; ``None`` without a compiler.
+
+    ``flags`` are used unless ``MPCBENCH_CFLAGS`` is set.
+    """
     cc = find_compiler()
     if cc is None:
         _warn_no_compiler()
         return None
     user_flags = os.environ.get("MPCBENCH_CFLAGS")
-    flags = user_flags or _DEFAULT_FLAGS
+    flags = user_flags or flags
     lib, error = _compile_cached(cc, source, name, flags)
-    if lib is None and user_flags is None:  # a compiler without -march=native
-        lib, error = _compile_cached(cc, source, name, _PORTABLE_FLAGS)
+    if lib is None and user_flags is None and flags != PORTABLE_FLAGS:
+        lib, error = _compile_cached(cc, source, name, PORTABLE_FLAGS)  # e.g. no -march=native
     if lib is None:
         warnings.warn(
             f"compiling {name} failed ({error[:300]}); using CasADi's virtual machine",
@@ -129,15 +137,17 @@ def _compile_cached(cc: str, source: str, name: str, flags: str) -> tuple[Path |
     return lib, ""
 
 
-def compile_functions(functions: list[ca.Function], name: str) -> list[ca.Function]:
+def compile_functions(functions: list[ca.Function], name: str,
+                      flags: str = PORTABLE_FLAGS) -> list[ca.Function]:
     """Compiled equivalents of ``functions`` (same names and signatures).
 
     Falls back to the given functions themselves when no compiler is available.
+    ``flags``: see the module docstring.
     """
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for fun in functions:
         gen.add(fun)
-    lib = compile_source(gen.dump(), name)
+    lib = compile_source(gen.dump(), name, flags)
     if lib is None:
         return list(functions)
     return [ca.external(fun.name(), str(lib)) for fun in functions]

@@ -54,12 +54,12 @@ def test_native_libraries_are_keyed_by_cpu(tmp_path, monkeypatch):
     monkeypatch.delenv("MPCBENCH_CFLAGS", raising=False)
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler on this machine")
-    codegen.compile_functions([_fun(2.0)], "toy")
+    native = codegen.VECTOR_FLAGS
+    codegen.compile_functions([_fun(2.0)], "toy", native)
     monkeypatch.setattr(codegen, "cpu_fingerprint", lambda: "another cpu")
-    codegen.compile_functions([_fun(2.0)], "toy")
+    codegen.compile_functions([_fun(2.0)], "toy", native)
     assert len(list(tmp_path.glob("toy_*.so"))) == 2
-    monkeypatch.setenv("MPCBENCH_CFLAGS", "-O2 -fPIC -shared")  # portable: CPU not in key
-    codegen.compile_functions([_fun(2.0)], "toy")
+    codegen.compile_functions([_fun(2.0)], "toy")  # portable: the CPU is not in the key
     monkeypatch.setattr(codegen, "cpu_fingerprint", lambda: "a third cpu")
     codegen.compile_functions([_fun(2.0)], "toy")
     assert len(list(tmp_path.glob("toy_*.so"))) == 3
@@ -79,7 +79,7 @@ def test_a_compiler_without_native_flags_gets_the_portable_ones(tmp_path, monkey
     monkeypatch.delenv("MPCBENCH_CFLAGS", raising=False)
     with warnings.catch_warnings():
         warnings.simplefilter("error", codegen.NoCompilerWarning)
-        (compiled,) = codegen.compile_functions([_fun(2.0)], "toy")
+        (compiled,) = codegen.compile_functions([_fun(2.0)], "toy", codegen.VECTOR_FLAGS)
     x = np.array([0.3, -1.2, 2.0])
     assert float(compiled(x)) == pytest.approx(float(_fun(2.0)(x)), rel=1e-14)
     assert compiled.class_name() == "External"  # compiled, not the given function

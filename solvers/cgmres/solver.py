@@ -96,7 +96,7 @@ from typing import Any
 
 import numpy as np
 
-from mpcbench.codegen import compile_functions
+from mpcbench.codegen import VECTOR_FLAGS, compile_functions
 from mpcbench.errors import ConfigError
 from mpcbench.fastcall import FastCall
 from mpcbench.solution import Solution, Status
@@ -250,7 +250,7 @@ class CgmresSolver:
         ]
         compiled = transcription.compiled if opts.compiled is None else opts.compiled
         if compiled:
-            funs = compile_functions(funs, tag)
+            funs = compile_functions(funs, tag, VECTOR_FLAGS)  # GMRES: long vector loops
         self.update_fn, self.residual_fn, self.rollout_fn = funs
         # the closed loop calls these through bound buffers (no DM conversion)
         self.update_call, self.residual_call, self.rollout_call = (FastCall(f) for f in funs)
