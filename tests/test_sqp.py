@@ -605,7 +605,7 @@ SLOW_TIGHT = {
     ("osqp", True), ("osqp", False), ("clarabel", False), ("hpipm", False)],
     ids=["osqp-active-set", "osqp", "clarabel", "hpipm"])
 def test_sqp_reaches_ipopt_optimum_on_20_instances(variant, active_set):
-    """4 states from each of the 5 1D scenarios (N = 30), as the issue asks.
+    """20 instances: 4 states from each of the 5 1D scenarios (N = 30).
 
     Every instance is solved and reported (scenario, status, iterations, KKT,
     cost gap, input gap) before anything is asserted. The input gap is split:
