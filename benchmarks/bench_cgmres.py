@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from mpcbench import registry
+from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.transcription import Transcription
 from solvers.cgmres import CgmresSolver
@@ -116,7 +117,10 @@ def main() -> None:
     ap.add_argument("--closed-loop", action="store_true",
                     help="per-update time in a short closed loop on every thesis scenario")
     ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="CPU to pin the run to (default: the highest-numbered one)")
     args = ap.parse_args()
+    print(f"pinned to CPU {pin_to_cpu(args.cpu)}")
     if args.closed_loop:
         print("| network | scenario | update ms (median) | updates per step (mean) | "
               "step ms (median) | ‖F‖ median |")

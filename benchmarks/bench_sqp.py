@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench import registry
+from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
@@ -182,13 +183,17 @@ def main() -> None:
     ap.add_argument("--cl-steps", type=int, default=None, help="steps of part 2 (default: full)")
     ap.add_argument("--cl-solvers", nargs="*", default=["sqp-rti:osqp", "casadi:ipopt"])
     ap.add_argument("--skip-timing", action="store_true")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="CPU to pin the run to (default: the highest-numbered one)")
     args = ap.parse_args()
+    cpu = pin_to_cpu(args.cpu)
     qps = args.qp or SqpSolver.available_variants()
     pd.set_option("display.width", 200)
     pd.set_option("display.max_columns", 30)
     if not args.skip_timing:
         print(f"part 1: 1D {args.scenario}, {args.steps} closed-loop steps, seed {args.seed}; "
-              f"load average at start {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
+              f"load average at start {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs); "
+              f"pinned to CPU {cpu}")
         df = timing(args.scenario, args.steps, args.seed, qps, args.preset)
         print(f"load average at the end {os.getloadavg()[0]:.2f}")
         print(df.round(3).to_string(index=False))

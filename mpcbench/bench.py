@@ -27,6 +27,7 @@ grows by more than ``mae_rel``/``violation_abs``, or — only with
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from dataclasses import dataclass, field, replace
@@ -185,6 +186,26 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
             out["calibration_spread"] = float(np.max(calib.samples) / np.min(calib.samples))
     out["metrics"] = metrics
     return out
+
+
+def pin_to_cpu(cpu: int | None = None) -> int | None:
+    """Run this process on one CPU only; returns it (``None`` where unsupported).
+
+    On a virtual machine the CPUs need not be equally fast: here one of the two
+    runs the same closed loop 25–45 % slower than the other, which shows as
+    process-to-process "modes" in every timing. Pinning puts all configurations
+    of one benchmark run on the same CPU, so their ratios compare like with like.
+    ``cpu`` defaults to the highest-numbered CPU this process may use.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    chosen = allowed[-1] if cpu is None else cpu
+    if chosen not in allowed:
+        raise ConfigError(f"CPU {chosen} is not available to this process (allowed: "
+                          f"{allowed}); pass one of those")
+    os.sched_setaffinity(0, {chosen})
+    return chosen
 
 
 def _available(name: str) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -112,3 +113,17 @@ def test_timing_part_reports_ratios_to_the_calibration_around_each_backend():
         m = result["metrics"][name]
         assert m["timing_ratio"] > 0 and m["step_seconds"] > 0
         assert "mae_mean" not in m  # closed-loop part not run
+
+
+def test_pin_to_cpu_pins_and_refuses_an_unavailable_cpu():
+    """Benchmarks run on one CPU; a CPU the process may not use is a clear error."""
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("no CPU affinity on this platform")
+    before = os.sched_getaffinity(0)
+    try:
+        cpu = bench.pin_to_cpu()
+        assert cpu == max(before) and os.sched_getaffinity(0) == {cpu}
+        with pytest.raises(ConfigError, match="not available"):
+            bench.pin_to_cpu(10_000)
+    finally:
+        os.sched_setaffinity(0, before)
