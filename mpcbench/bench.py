@@ -191,10 +191,11 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
 def pin_to_cpu(cpu: int | None = None) -> int | None:
     """Run this process on one CPU only; returns it (``None`` where unsupported).
 
-    On a virtual machine the CPUs need not be equally fast: here one of the two
-    runs the same closed loop 25–45 % slower than the other, which shows as
-    process-to-process "modes" in every timing. Pinning puts all configurations
-    of one benchmark run on the same CPU, so their ratios compare like with like.
+    On a virtual machine the CPUs need not be equally fast: on the 2-CPU machine
+    these benchmarks were written on, one CPU ran the same SQP-RTI closed loop
+    25–45 % slower than the other, one source of the process-to-process "modes"
+    seen in timings. Pinning puts all configurations of one benchmark run on the
+    same CPU, so their ratios compare like with like (other noise remains).
     ``cpu`` defaults to the highest-numbered CPU this process may use.
     """
     if not hasattr(os, "sched_setaffinity"):
