@@ -15,15 +15,15 @@ Environment
     Flags for every library (default: as the caller asks, see below).
 
 Flags. By default ``-O2 -fPIC -shared`` (:data:`PORTABLE_FLAGS`). A caller whose
-code is dominated by long vector loops asks for :data:`VECTOR_FLAGS`
-(``-O3 -march=native``): the C/GMRES update does, where on the canal (1D ``1S``,
-N = 30) 810-dimensional GMRES with k = 10 takes 52 µs instead of 109 µs. The NLP
-functions of the other backends are compiled at ``-O2``: ``-O3 -march=native``
-made the default test run from an empty cache about a third slower (its time is
-mostly compilation), and no speed-up of those backends has been measured. A compiler that
-rejects ``-march=native`` is retried with the portable flags. A
-``-march=native`` library runs only on CPUs like this one, so the cache key then
-includes the CPU's model and feature flags.
+code is dominated by long vector loops asks for :data:`VECTOR_FLAGS` (``-O3
+-march=native``): the C/GMRES update does, where on the canal (1D ``1S``, N = 30)
+810-dimensional GMRES with k = 10 takes 52 µs instead of 109 µs. The NLP functions
+of the other backends are compiled at ``-O2``: ``-O3 -march=native`` made the
+default test run from an empty cache about a third slower (its time is mostly
+compilation), and no speed-up of those backends has been measured. A compiler that
+rejects ``-march=native`` is retried with the portable flags. A ``-march=native``
+library runs only on CPUs like this one, so the cache key then includes the CPU's
+model and feature flags.
 """
 
 from __future__ import annotations
