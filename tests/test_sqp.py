@@ -14,6 +14,8 @@ stops it a little above, at ACCEPTABLE with ``acceptable_tol`` 1e-8).
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import casadi as ca
 import numpy as np
 import pandas as pd
@@ -352,8 +354,10 @@ def test_gauss_newton_and_mirror_reach_the_same_optimum(small):
 
 def test_timing_split_and_warm_start(small):
     prob, tr, states, _ = small
+    # the pure Newton floor (no early cap): there a warm start saves iterations
+    opts = {"tol": 1e-8, "regularization_start": None}
     s = SqpSolver("osqp")
-    s.setup(tr, {"tol": 1e-8})
+    s.setup(tr, opts)
     first = s.solve(states[0], None, None)
     keys = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize", "t_total",
             "qp_iterations")
@@ -361,9 +365,12 @@ def test_timing_split_and_warm_start(small):
     parts = sum(first.extras[k] for k in keys[:4])
     assert parts <= first.extras["t_total"] + 1e-9
     # warm start from the shifted plan at the predicted next state: fewer iterations
+    # than a cold start at that state
     again = s.solve(first.X[1], None, first.shifted())
+    cold = SqpSolver("osqp")
+    cold.setup(tr, opts)
     assert again.status == Status.SUCCESS
-    assert again.iterations < first.iterations
+    assert again.iterations < cold.solve(first.X[1], None, None).iterations
 
 
 # ---------------------------------------------------------------- RTI
@@ -543,6 +550,8 @@ def test_invalid_state_is_reported(small):
     ({"max_iter": 0}, "max_iter"),
     ({"armijo": 0.9}, "armijo"),
     ({"fast_path": "yes"}, "fast_path"),
+    ({"regularization_start": -1e-5}, "regularization_start"),
+    ({"regularization_switch": 0}, "regularization_switch"),
 ])
 def test_bad_options_raise_config_error(small, options, needle):
     _, tr, _, _ = small
@@ -637,3 +646,17 @@ def test_sqp_reaches_ipopt_optimum_on_20_instances(variant, active_set):
                   & (table.du <= 1e-4) & (table.du_flat <= 1e-3))]
     assert len(table) == 20
     assert bad.empty, "\n" + bad.to_string(index=False)
+
+
+def test_eigenvalue_floor_cap_is_relaxed_after_the_first_iterations(small):
+    """δ is ``regularization_start`` early in a solve, then ``min(regularization, KKT)``."""
+    _, tr, _, _ = small
+    s = SqpSolver("osqp")
+    s.setup(tr, {"regularization": 1e-8, "regularization_start": 1e-5,
+                 "regularization_switch": 15, "regularization_min": 1e-14})
+    big, tiny = SimpleNamespace(max=1.0), SimpleNamespace(max=1e-9)
+    assert s._delta(big, 0) == 1e-5 and s._delta(tiny, 14) == 1e-5
+    assert s._delta(big, 15) == 1e-8
+    assert s._delta(tiny, 15) == 1e-9  # vanishes with the KKT residual
+    s.setup(tr, {"regularization": 1e-8, "regularization_start": "none"})
+    assert s._delta(big, 0) == 1e-8 and s._delta(tiny, 0) == 1e-9

@@ -308,6 +308,14 @@ class RiccatiActiveSet:
         return acc[:, rev], K[:, rev], kk[:, rev]
 
     # ----------------------------------------------------------------- use
+    def reset(self) -> None:
+        """Forget the previous call (a new closed-loop run starts).
+
+        Whether the last stage needed the pivot modification last time decides
+        the order of work in the next call (and so the last bits of the step).
+        """
+        self._last_stage_modified = False
+
     def solve(self, hess_nz: np.ndarray, jac_nz: np.ndarray, grad: np.ndarray,
               g: np.ndarray, lg: np.ndarray, ug: np.ndarray, lb: np.ndarray, ub: np.ndarray,
               w: np.ndarray, lam_w: np.ndarray, lam_g: np.ndarray, delta: float,

@@ -59,13 +59,22 @@ class SqpOptions:
         Full SQP only: the floor used is ``max(regularization_min,
         min(regularization, KKT residual))``, so it vanishes near a solution
         (the flat ``r_r u⁴/4`` robot-effort direction keeps its exact curvature).
-        Measured on the 1D canal (closed loop, ``mpc`` preset, 60 steps): a cap of
-        ``1e-5`` instead of ``1e-8`` cuts full-SQP iterations per step from ~8 to
-        ~3 on ``1S`` (the last stage's robot velocity, clipped to ``1e-8``, is sent
-        to its bound by an exact QP solve and the line search then cuts the
-        whole step), but costs one failed step of 60 on ``2SA`` (none with
-        ``1e-8``); ``1e-6``/``1e-7`` do not help and ``1e-4`` fails 14 of 60 on
-        ``2SA``. So the default stays ``1e-8``.
+    regularization_start, regularization_switch
+        Full SQP with ``adaptive_regularization`` only: during the first
+        ``regularization_switch`` (15) iterations of a solve the cap is
+        ``regularization_start`` (``1e-5``) instead of ``regularization``
+        (``none``: always ``regularization``). Measured on the 1D canal (closed
+        loop, ``mpc`` preset, seed 0): with a cap of ``1e-8`` throughout, the
+        flat last-stage robot velocity, clipped to ``1e-8``, is sent to its bound
+        by an exact QP solve and the line search then cuts the whole step, so
+        full SQP takes ~9.5 iterations per step. A cap of ``1e-5`` takes 4.3–5.7
+        and halves the time per step (``1S`` 300 steps: 5.6 against 13.2 ms;
+        ``2SA``, ``1SA`` 60 steps: 10.7 against 18.7 and 7.5 against 12.2 ms).
+        Kept for the whole solve it fails a step more often (``2SA``: 1 of 60
+        against none), because where it does not converge the larger floor slows
+        the final iterations. Relaxed after 15 iterations it fails no more steps
+        than ``1e-8`` throughout (``1S``: 1 against 2 of 300, ``2SA``: 0 against
+        0, ``1SA``: 2 against 2 of 60).
     active_curvature, active_multiplier, active_distance
         ``riccati`` only: a variable whose bound multiplier exceeds
         ``active_multiplier`` and that lies within ``active_distance`` of that
@@ -150,6 +159,8 @@ class SqpOptions:
     regularization: float = 1e-8
     regularization_min: float = 1e-14
     adaptive_regularization: bool = True
+    regularization_start: float | None = 1e-5
+    regularization_switch: int = 15
     active_curvature: float = 1.0
     active_multiplier: float = 1e-6
     active_distance: float = 1e-6
@@ -189,12 +200,12 @@ class SqpOptions:
             for name, val in options.items():
                 if name in _FLOATS:
                     out[name] = float(val)
-                elif name in ("max_iter", "nonmonotone"):
+                elif name in ("max_iter", "nonmonotone", "regularization_switch"):
                     if int(val) != val or int(val) < 1:
                         raise ValueError("an integer >= 1")
                     out[name] = int(val)
-                elif name == "time_limit":
-                    out[name] = None if val is None else float(val)
+                elif name in ("time_limit", "regularization_start"):
+                    out[name] = None if val is None or val == "none" else float(val)
                 elif name == "qp_fallback":
                     if val is not None and not (isinstance(val, str) and val):
                         raise ValueError("a QP solver name or none")
@@ -221,6 +232,8 @@ class SqpOptions:
             ("regularization", opts.regularization > 0, "> 0"),
             ("regularization_min", 0 < opts.regularization_min <= opts.regularization,
              "in (0, regularization]"),
+            ("regularization_start", opts.regularization_start is None
+             or opts.regularization_start > 0, "> 0 or none"),
             ("armijo", 0 < opts.armijo < 0.5, "in (0, 0.5)"),
             ("backtrack", 0 < opts.backtrack < 1, "in (0, 1)"),
             ("min_step", 0 < opts.min_step < 1, "in (0, 1)"),

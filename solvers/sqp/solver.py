@@ -185,6 +185,8 @@ class SqpSolver:
         """
         self._last = self._resume = self._start_lams = None
         self.qp_backend.reset()
+        if self.active_set is not None:
+            self.active_set.reset()
 
     # ----------------------------------------------------------------- pieces
     def _start(self, x0: np.ndarray, guess: Solution | None, set_x0: bool
@@ -290,11 +292,18 @@ class SqpSolver:
                 res.lam_w = self.riccati.recover_bounds(res.lam_w, res.d, *self._act,
                                                         self.opts.active_curvature)
 
-    def _delta(self, kkt: KktResidual) -> float:
-        """Eigenvalue floor: vanishes with the KKT residual (option ``adaptive_regularization``)."""
+    def _delta(self, kkt: KktResidual, iteration: int) -> float:
+        """Eigenvalue floor: vanishes with the KKT residual (option ``adaptive_regularization``).
+
+        In a solve's first ``regularization_switch`` iterations it is
+        ``regularization_start`` (not tied to the KKT residual: a warm start's small
+        residual would otherwise bring back the slow floor).
+        """
         o = self.opts
         if not o.adaptive_regularization:
             return o.regularization
+        if o.regularization_start is not None and iteration < o.regularization_switch:
+            return o.regularization_start
         return max(o.regularization_min, min(o.regularization, kkt.max))
 
     def _violation(self, g: np.ndarray) -> float:
@@ -401,7 +410,7 @@ class SqpSolver:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
                 break
             tb = time.perf_counter()
-            delta = self._delta(kkt)
+            delta = self._delta(kkt, it)
             hess = self._hessian(w, par, lam_g)
             res = self._active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
             if res is None:  # the QP solver
