@@ -60,21 +60,20 @@ class SqpOptions:
         min(regularization, KKT residual))``, so it vanishes near a solution
         (the flat ``r_r u⁴/4`` robot-effort direction keeps its exact curvature).
     regularization_start, regularization_switch
-        Full SQP with ``adaptive_regularization`` only: during the first
-        ``regularization_switch`` (15) iterations of a solve the cap is
-        ``regularization_start`` (``1e-5``) instead of ``regularization``
-        (``none``: always ``regularization``). Measured on the 1D canal (closed
-        loop, ``mpc`` preset, seed 0): with a cap of ``1e-8`` throughout, the
+        Full SQP with ``adaptive_regularization`` only: in the first
+        ``regularization_switch`` (15) iterations of a solve the floor is
+        ``regularization_start`` (``1e-5``; ``none`` switches this off), after
+        them ``max(regularization_min, min(regularization, KKT residual))``. The
+        early floor is not tied to the KKT residual, or a warm start's small
+        residual would bring back the slow floor. With ``1e-8`` throughout, the
         flat last-stage robot velocity, clipped to ``1e-8``, is sent to its bound
-        by an exact QP solve and the line search then cuts the whole step, so
-        full SQP takes ~9.5 iterations per step. A cap of ``1e-5`` takes 4.3–5.7
-        and halves the time per step (``1S`` 300 steps: 5.6 against 13.2 ms;
-        ``2SA``, ``1SA`` 60 steps: 10.7 against 18.7 and 7.5 against 12.2 ms).
-        Kept for the whole solve it fails a step more often (``2SA``: 1 of 60
-        against none), because where it does not converge the larger floor slows
-        the final iterations. Relaxed after 15 iterations it fails no more steps
-        than ``1e-8`` throughout (``1S``: 1 against 2 of 300, ``2SA``: 0 against
-        0, ``1SA``: 2 against 2 of 60).
+        by an exact QP solve and the line search then cuts the whole step.
+        Measured on the 1D canal (closed loop, ``mpc`` preset, seed 0, early
+        floor against none): iterations per step ``1S`` 4.3 against 9.7 (300
+        steps), ``2S`` 3.8 / 8.6, ``1SA`` 5.5 / 9.5, ``2SA`` 4.9 / 9.3 (60 steps);
+        median time per step about halved; failed steps 1 / 2, 1 / 1, 1 / 2, 0 / 0.
+        Kept for the whole solve, a ``1e-5`` floor failed more steps (``2SA``: 1
+        of 60 against none).
     active_curvature, active_multiplier, active_distance
         ``riccati`` only: a variable whose bound multiplier exceeds
         ``active_multiplier`` and that lies within ``active_distance`` of that
