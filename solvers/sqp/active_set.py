@@ -53,11 +53,10 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import lapack
 
 from mpcbench.codegen import compile_functions
 from mpcbench.fastcall import FastCall
-from solvers.sqp.riccati import _FLUSH, RiccatiConvexifier
+from solvers.sqp.riccati import _FLUSH, RiccatiConvexifier, modify_stage, pivot_test
 
 
 @dataclass
@@ -226,16 +225,9 @@ class RiccatiActiveSet:
         R = free[:, None] * M[nx:, nx:] * free[None, :] + np.diag(fk)
         S = free[:, None] * M[nx:, :nx]
         r = free * m[nx:]
-        modify = True
-        if test:
-            L, info = lapack.dpotrf(R, lower=1, clean=1)
-            modify = info != 0 or L.diagonal().min() ** 2 < delta
+        modify = pivot_test(R, delta)[1] if test else True
         if modify:
-            mu, V = np.linalg.eigh(R)
-            good = mu >= delta
-            R = (V * np.where(good, mu, np.maximum(np.abs(mu), delta))) @ V.T
-            Vb = V[:, ~good]
-            S = S - Vb @ (Vb.T @ S)  # decouple the modified directions (as in riccati.py)
+            R, S = modify_stage(R, S, delta)
         K = np.linalg.solve(R, S)
         kk = np.linalg.solve(R, r)
         P = M[:nx, :nx] - S.T @ K

@@ -55,6 +55,26 @@ class StructureError(ValueError):
     """The NLP's Hessian or Jacobian is not stage-wise (use the block convexifier)."""
 
 
+def pivot_test(R: np.ndarray, delta: float) -> tuple[np.ndarray, bool]:
+    """``(L, fails)``: the Cholesky factor of ``R̃`` and whether a pivot is below ``δ``.
+
+    The smallest pivot bounds the smallest eigenvalue from above: a cheap
+    definiteness test (``R̃`` is accepted when every pivot is ``>= δ``).
+    """
+    L, info = lapack.dpotrf(R, lower=1, clean=1)
+    return L, bool(info != 0 or L.diagonal().min() ** 2 < delta)
+
+
+def modify_stage(R: np.ndarray, S: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``R̃`` with its eigenvalues below ``δ`` replaced by ``max(|μ|, δ)``, and ``S̃`` with
+    those directions decoupled from the states (new arrays)."""
+    mu, V = np.linalg.eigh(R)
+    good = mu >= delta
+    Rm = (V * np.where(good, mu, np.maximum(np.abs(mu), delta))) @ V.T
+    Vb = V[:, ~good]
+    return Rm, S - Vb @ (Vb.T @ S)
+
+
 def _csc_coords(sps: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
     rows = np.asarray(sps.row(), dtype=np.int64)
     cols = np.repeat(np.arange(sps.size2()), np.diff(np.asarray(sps.colind())))
@@ -173,17 +193,11 @@ class RiccatiConvexifier:
             M = Ht[k]
             np.add(H[k], Gk.T @ Pk @ Gk, out=M)
             R = M[nx:, nx:]
-            L, info = potrf(R, lower=1, clean=1)
-            # accept R̃ when its Cholesky pivots are all >= δ (the smallest pivot
-            # bounds the smallest eigenvalue from above: a cheap definiteness test)
-            if info != 0 or L.diagonal().min() ** 2 < delta:
+            L, fails = pivot_test(R, delta)
+            if fails:
                 modified += 1
-                mu, V = np.linalg.eigh(R)
-                good = mu >= delta
-                Rm = (V * np.where(good, mu, np.maximum(np.abs(mu), delta))) @ V.T
-                Vb = V[:, ~good]
-                S = M[nx:, :nx]
-                S -= Vb @ (Vb.T @ S)  # decouple the modified directions
+                Rm, S = modify_stage(R, M[nx:, :nx], delta)
+                M[nx:, :nx] = S
                 M[:nx, nx:] = S.T
                 R[...] = Rm
                 L, _ = potrf(R, lower=1, clean=1)
