@@ -123,11 +123,39 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
     hr = HorizonResidual(stage_functions(s.ocp, s.aug), s.N, s.nx, s.nu)
     zero = ca.MX.zeros(s.nx, s.N)
     _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), s.ocp.dt)
-    pc.factorise(ca.horzcat(xs, Xn[:, : s.N - 1]), Um, Lam, Xn[:, s.N - 1], ca.MX(0, 1),
-                 s.ocp.dt)
-    apply = ca.Function("apply", [Um, xs, r], [pc.apply(r)])
+    factors = pc.factorise(ca.horzcat(xs, Xn[:, : s.N - 1]), Um, Lam, Xn[:, s.N - 1],
+                           ca.MX(0, 1), s.ocp.dt)
+    apply = ca.Function("apply", [Um, xs, r], [pc.apply(factors, Um, r)])
     Mmat = np.column_stack([np.asarray(apply(Ub, x0, e)).ravel() for e in np.eye(n)])
     np.testing.assert_allclose(Mmat @ J, np.eye(n), atol=1e-5)
+
+
+@pytest.mark.parametrize(("variant", "precondition"),
+                         [("single", "riccati"), ("multiple", "riccati"), ("single", "none"),
+                          ("multiple", "block")])
+def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, precondition):
+    """The update with its GMRES loop in C (``native``) computes what the unrolled CasADi
+    graph computes in CasADi's virtual machine (another implementation of the same steps)."""
+    rng = np.random.default_rng(5)
+    x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
+    outs = []
+    for compiled in (True, False):
+        s = _solver(nlp, variant, k=3, precondition=precondition, compiled=compiled)
+        U, _, _ = _random_unknowns(s, rng)
+        st = s._state_from(U, x0, s.ocp.p_default)
+        X = st["X"] * (1 + 1e-3 * rng.standard_normal(st["X"].shape))  # E ≠ 0
+        Udot0 = 1e-3 * rng.standard_normal(st["U"].shape)
+        outs.append(s.update_call.arrays(st["U"], X, st["Lam"], x0, s.ocp.p_default, Udot0,
+                                         s.ocp.dt, s.ocp.dt, s.opts.h, s.zeta, s.Dt, 1.0))
+        rng = np.random.default_rng(5)  # the same inputs for the second implementation
+    native, graph = outs
+    F_norm = float(graph[6].item())
+    assert F_norm > 1e-2  # far from the optimum: GMRES has something to do
+    for i, (a, b) in enumerate(zip(native, graph, strict=True)):
+        if i == 8:  # GMRES residual, at the rounding level when M inverts A exactly
+            assert abs(a.item() - b.item()) <= 1e-9 * F_norm
+        else:
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-7 * max(np.max(np.abs(b)), 1e-12))
 
 
 @pytest.mark.parametrize("robot_x", [1.25, -9.8])  # -9.8: inside the barrier margin

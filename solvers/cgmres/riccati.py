@@ -25,17 +25,26 @@ recovered after it. Hence ``M = J^{-1}`` exactly at the point of factorisation
 
 * factorisation, once per update (backward, from ``P_N``)::
 
-      R̄ = R + BᵀPB,  G = S + BᵀPA,  K = −R̄⁻¹G,  P ← Q + AᵀPA + GᵀK
+      R̄ = R + BᵀPB,  G = S + BᵀPA,  R̄ = L D Lᵀ,  W̃ = D⁻¹L⁻¹G,
+      K = −R̄⁻¹G = −L⁻ᵀW̃,  P ← Q + AᵀPA + GᵀK = Q + AᵀPA − (L⁻¹G)ᵀW̃
 
 * application to a vector, per GMRES iteration (backward then forward)::
 
-      κ = −R̄⁻¹(Bᵀs − r̃),  s ← Aᵀs + Gᵀκ;   δu = K δx + κ,  δx ← A δx + B δu
+      q = Bᵀs − r̃,  κ = −R̄⁻¹q,  s ← Aᵀs + Kᵀq;   δu = K δx + κ,  δx ← A δx + B δu
+
+(``Kᵀq = −GᵀR̄⁻¹q = Gᵀκ``: the sweeps need ``K`` and ``R̄⁻¹`` only, as dense
+products without the dependency chains of triangular solves.) ``R̄`` is
+factorised by ``LDLᵀ`` without pivoting, which needs no definiteness: away from
+an optimum the Newton matrix may be indefinite, and the preconditioner is then
+still its exact inverse. Only the lower triangles of the symmetric ``P`` and
+``R̄⁻¹`` are computed and passed on.
 
 As a *right* preconditioner of the forward-difference GMRES it leaves the
 method matrix-free (every product still one ``F`` evaluation) and makes GMRES
 converge in one or two iterations wherever the quadratic model holds. ``R̄`` is
-regularised by ``ε_R I`` (option ``riccati_reg``) so a singular or indefinite
-block gives a finite preconditioner; GMRES corrects what it gets wrong.
+regularised by ``ε_R I`` (option ``riccati_reg``) and a pivot of ``D`` smaller
+than ``1e-12`` in magnitude is replaced by ``1e-12``, so a singular block gives a
+finite preconditioner; GMRES corrects what it gets wrong.
 """
 
 from __future__ import annotations
@@ -54,12 +63,13 @@ class RiccatiFunctions:
     """SX stage functions of the Riccati factorisation and its application.
 
     Matrices travel as column-major vectors so that ``mapaccum`` stacks stages
-    as columns.
+    as columns: ``P`` and ``R̄⁻¹`` as their lower triangles, ``A`` and ``B`` as
+    their structural nonzeros.
     """
 
-    factor: ca.Function  # (P', x, ū, λ', p, Δτ) -> (P, A, B, G, R̄⁻¹, K)
+    factor: ca.Function  # (P', x, ū, λ', p, Δτ) -> (P, A, B, R̄⁻¹, K)
     terminal: ca.Function  # (x_N, p, Δτ) -> P_N
-    backward: ca.Function  # (s', A, B, G, R̄⁻¹, ū, r) -> (s, κ)
+    backward: ca.Function  # (s', A, B, R̄⁻¹, K, ū, r) -> (s, κ)
     forward: ca.Function  # (δx, A, B, K, κ, ū, r) -> (δx', z)
 
 
@@ -87,22 +97,28 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
         Dvec[i] = mu[j] * b[j] ** 2 / (2 * vs[j] ** 2)
     R = R + ca.diag(Dvec)
 
-    Pn = ca.SX.sym("P_next", nx * nx)
-    Pm = ca.reshape(Pn, nx, nx)
-    Rbar = R + B.T @ Pm @ B + reg * ca.SX.eye(nu)
-    G = S + B.T @ Pm @ A
-    Rinv = ca.solve(Rbar, ca.SX.eye(nu))
-    K = -Rinv @ G
-    P = Q + A.T @ Pm @ A + G.T @ K
-    P = (P + P.T) / 2
-    vec = ca.vec
+    low = _lower_indices(nx)
+    Pn = ca.SX.sym("P_next", len(low))
+    Pm = _symmetric(Pn, nx)
+    PA, PB = Pm @ A, Pm @ B
+    Rbar = R + B.T @ PB + reg * ca.SX.eye(nu)
+    G = S + B.T @ PA
+    Lm, d = _ldl(Rbar)
+    Linv = _forward_unit(Lm, ca.SX.eye(nu))
+    Wl = Linv @ G  # L⁻¹G
+    Wt = ca.diag(1 / d) @ Wl  # D⁻¹L⁻¹G
+    P = Q + A.T @ PA - Wl.T @ Wt  # only its lower triangle is kept
+    Rinv = Linv.T @ ca.diag(1 / d) @ Linv  # likewise
+    K = -Linv.T @ Wt
     A_sp, B_sp = A.sparsity(), B.sparsity()
+    low_u = _lower_indices(nu)
     factor = ca.Function("ric_factor", [Pn, x, ub, lam, p, dtau],
-                         [vec(P), _nonzeros(A), _nonzeros(B), vec(G), vec(Rinv), vec(K)])
+                         [_entries(P, low), _nonzeros(A), _nonzeros(B), _entries(Rinv, low_u),
+                          ca.vec(K)])
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
     PN, _ = ca.hessian(phi(x, p) + dtau * bar(x), x)
-    terminal = ca.Function("ric_terminal", [x, p, dtau], [vec(PN)])
+    terminal = ca.Function("ric_terminal", [x, p, dtau], [_entries(PN, low)])
 
     # application: vectors r = (r_u, r_v, r_μ) of one stage
     r = ca.SX.sym("r", nb)
@@ -110,17 +126,16 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     # A and B travel as their structural nonzeros (the canal's A is nearly diagonal):
     # the sweeps then cost O(nnz) instead of O(n_x²) for them
     Av, Bv = ca.SX.sym("A", A_sp.nnz()), ca.SX.sym("B", B_sp.nnz())
-    Gv = ca.SX.sym("G", nu * nx)
-    Rv, Kv = ca.SX.sym("Rinv", nu * nu), ca.SX.sym("K", nu * nx)
+    Rv, Kv = ca.SX.sym("Rinv", len(low_u)), ca.SX.sym("K", nu * nx)
     Am, Bm = ca.SX(A_sp, Av), ca.SX(B_sp, Bv)
-    Gm, Rm, Km = ca.reshape(Gv, nu, nx), ca.reshape(Rv, nu, nu), ca.reshape(Kv, nu, nx)
+    Rm, Km = _symmetric(Rv, nu), ca.reshape(Kv, nu, nx)
     rt = r[:nu]
     for j, i in enumerate(idx):  # eliminate (δv, δμ): reduced right-hand side r̃
         rv, rm = r[nu + j], r[nu + nd + j]
         rt[i] = rt[i] - b[j] * rv / (2 * vs[j]) + mu[j] * b[j] * rm / (2 * vs[j] ** 2)
-    kappa = -Rm @ (Bm.T @ sn - rt)
-    s = Am.T @ sn + Gm.T @ kappa
-    backward = ca.Function("ric_bwd", [sn, Av, Bv, Gv, Rv, ub, r], [s, kappa])
+    q = Bm.T @ sn - rt
+    backward = ca.Function("ric_bwd", [sn, Av, Bv, Rv, Kv, ub, r],
+                           [Am.T @ sn + Km.T @ q, -Rm @ q])
     dx = ca.SX.sym("dx", nx)
     kap = ca.SX.sym("kappa", nu)
     du = Km @ dx + kap
@@ -132,6 +147,53 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     forward = ca.Function("ric_fwd", [dx, Av, Bv, Kv, kap, ub, r],
                           [Am @ dx + Bm @ du, ca.vertcat(*z)])
     return RiccatiFunctions(factor, terminal, backward, forward)
+
+
+def _lower_indices(n: int, strict: bool = False) -> list[tuple[int, int]]:
+    """``(i, j)`` of the lower triangle of an ``n × n`` matrix, column by column."""
+    return [(i, j) for j in range(n) for i in range(j + int(strict), n)]
+
+
+def _entries(M: ca.SX, index: list[tuple[int, int]]) -> ca.SX:
+    """The entries ``M[i, j]`` listed in ``index``, as a dense column."""
+    return ca.densify(ca.vertcat(*[M[i, j] for i, j in index]))
+
+
+def _symmetric(v: ca.SX, n: int) -> ca.SX:
+    """The symmetric ``n × n`` matrix whose lower triangle (column by column) is ``v``."""
+    M = ca.SX.zeros(n, n)
+    for m, (i, j) in enumerate(_lower_indices(n)):
+        M[i, j] = v[m]
+        M[j, i] = v[m]
+    return M
+
+
+def _ldl(M: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``M = L diag(d) Lᵀ`` with ``L`` unit lower triangular, no pivoting.
+
+    Pivots smaller than 1e-12 in magnitude are replaced by 1e-12 (module docstring).
+    """
+    n = M.shape[0]
+    L = ca.SX.eye(n)
+    d = [ca.SX(0)] * n
+    for j in range(n):
+        dj = M[j, j] - sum((L[j, m] ** 2 * d[m] for m in range(j)), ca.SX(0))
+        d[j] = _guard(dj)
+        for i in range(j + 1, n):
+            lij = M[i, j] - sum((L[i, m] * L[j, m] * d[m] for m in range(j)), ca.SX(0))
+            L[i, j] = lij / d[j]
+    return L, ca.vertcat(*d)
+
+
+def _forward_unit(L: ca.SX, B: ca.SX) -> ca.SX:
+    """``L⁻¹B`` for ``L`` unit lower triangular (forward substitution, row by row)."""
+    rows = []
+    for i in range(L.shape[0]):
+        row = B[i, :]
+        for m in range(i):
+            row = row - L[i, m] * rows[m]
+        rows.append(row)
+    return ca.vertcat(*rows)
 
 
 def _nonzeros(M: ca.SX) -> ca.SX:
@@ -146,6 +208,9 @@ def _guard(v: ca.SX, tiny: float = 1e-12) -> ca.SX:
 
 class RiccatiPreconditioner:
     """Factorise once at ``(X, Λ, U)``, then apply ``M ≈ J^{-1}`` to MX vectors.
+
+    The factorisation is a list of horizon arrays (:meth:`factorise`), so that it can
+    be computed in one function and applied in another.
 
     Parameters
     ----------
@@ -163,22 +228,23 @@ class RiccatiPreconditioner:
         self._fwd = rf.forward.mapaccum(N)
 
     def factorise(self, Xs: ca.MX, U: ca.MX, Lam: ca.MX, xN: ca.MX, p: ca.MX,
-                  dtau: ca.MX) -> None:
-        """``Xs = [x_0..x_{N-1}]``, ``Lam = [λ_1..λ_N]``, ``xN`` the last state."""
+                  dtau: ca.MX) -> list[ca.MX]:
+        """The factors at ``Xs = [x_0..x_{N-1}]``, ``Lam = [λ_1..λ_N]``, ``xN`` the last state.
+
+        ``[A, B, R̄⁻¹, K, U]`` in reversed stage order (the backward sweep's),
+        ``[A, B, K]`` in stage order (the forward sweep's).
+        """
         rev = self._rev
         PN = self.rf.terminal(xN, p, dtau)
-        _, A, B, G, Ri, K = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau)
-        self._A, self._B, self._G, self._Ri = A, B, G, Ri  # reversed stage order
-        self._K = K[:, rev]
-        self._Af, self._Bf = A[:, rev], B[:, rev]
-        self._U, self._Urev = U, U[:, rev]
+        Urev = U[:, rev]
+        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], Urev, Lam[:, rev], p, dtau)
+        return [A, B, Ri, K, Urev, A[:, rev], B[:, rev], K[:, rev]]
 
-    def apply(self, r: ca.MX) -> ca.MX:
+    def apply(self, factors: list[ca.MX], U: ca.MX, r: ca.MX) -> ca.MX:
         """``M r`` for ``r`` an ``(n_ū N) × 1`` vector (stage-major like ``vec(U)``)."""
         rev = self._rev
+        A, B, Ri, K, Urev, Af, Bf, Kf = factors
         Rm = ca.reshape(r, self.nb, self.N)
-        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), self._A, self._B, self._G, self._Ri,
-                           self._Urev, Rm[:, rev])
-        _, z = self._fwd(ca.MX.zeros(self.nx, 1), self._Af, self._Bf, self._K, kap[:, rev],
-                         self._U, Rm)
+        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), A, B, Ri, K, Urev, Rm[:, rev])
+        _, z = self._fwd(ca.MX.zeros(self.nx, 1), Af, Bf, Kf, kap[:, rev], U, Rm)
         return ca.reshape(z, self.nb * self.N, 1)

@@ -79,7 +79,9 @@ Options
     :mod:`.riccati`, with ``riccati_reg I`` added to each ``R̄``), ``"block"``
     (stage-wise ``(u, v, μ)`` blocks of ``∂²H/∂ū²``) or ``"none"``.
 ``compiled`` (transcription's)
-    Compile the update to C (cached) or run it in CasADi's VM.
+    Compile the update to C (cached; its GMRES loop is the C driver of
+    :mod:`.native` around CasADi-generated pieces) or run the unrolled update graph
+    of :mod:`.update` in CasADi's VM.
 
 Extras per call: ``F_norm``, ``F_norm_before`` (corrector), ``Fu_norm``,
 ``gmres_residual``, ``update_time`` (mean time of one compiled update),
@@ -96,15 +98,16 @@ from typing import Any
 
 import numpy as np
 
-from mpcbench.codegen import VECTOR_FLAGS, compile_functions
+from mpcbench.codegen import VECTOR_FLAGS
 from mpcbench.errors import ConfigError
 from mpcbench.fastcall import FastCall
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
+from solvers.cgmres.native import compile_update
 from solvers.cgmres.problem import Augmentation, augmented_ocp
 from solvers.cgmres.residual import HorizonResidual, stage_functions
 from solvers.cgmres.riccati import riccati_functions
-from solvers.cgmres.update import build_residual, build_update
+from solvers.cgmres.update import UpdateGraph, build_residual, build_update
 
 
 @dataclass(frozen=True)
@@ -242,15 +245,15 @@ class CgmresSolver:
         hr = HorizonResidual(sf, self.N, self.nx, self.nu)
         riccati = riccati_functions(ocp, self.aug, transcription.integrator, opts.riccati_reg)
         tag = f"cgmres_{self.variant}_{ocp.name}_N{self.N}_k{opts.k}"
-        funs = [
-            build_update(hr, self.nb, ocp.np_, opts.k, self.multiple, "cg_update",
-                         opts.precondition, riccati),
-            build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
-            build_residual(hr, self.nb, ocp.np_, False, "cg_rollout"),
-        ]
+        graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati)
+        others = [build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
+                  build_residual(hr, self.nb, ocp.np_, False, "cg_rollout")]
         compiled = transcription.compiled if opts.compiled is None else opts.compiled
-        if compiled:
-            funs = compile_functions(funs, tag, VECTOR_FLAGS)  # GMRES: long vector loops
+        funs = None
+        if compiled:  # GMRES in C around the generated pieces; long vector loops
+            funs = compile_update(graph, opts.k, "cg_update", others, tag, VECTOR_FLAGS)
+        if funs is None:  # no compiler: the unrolled graph in CasADi's virtual machine
+            funs = [build_update(graph, opts.k, "cg_update"), *others]
         self.update_fn, self.residual_fn, self.rollout_fn = funs
         # the closed loop calls these through bound buffers (no DM conversion)
         self.update_call, self.residual_call, self.rollout_call = (FastCall(f) for f in funs)

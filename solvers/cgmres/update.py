@@ -1,6 +1,6 @@
-"""The whole C/GMRES update as one CasADi function (compiled to C by the backend).
+"""The C/GMRES update: its pieces as CasADi expressions, and the update as one function.
 
-One call does, for the current unknowns ``U`` (and ``X, Λ`` in multiple shooting)
+One update does, for the current unknowns ``U`` (and ``X, Λ`` in multiple shooting)
 and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 
 1. ``F = F(U, x, t)`` — the optimality residual of the plan applied now;
@@ -16,9 +16,17 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 That is ``k + 3`` evaluations of ``F`` per update. With ``ẋ`` switched off and
 ``ζ = 1/Δt`` the same function is one inexact Newton–GMRES step on ``F(·, x) = 0``,
 which is how the backend initialises.
+
+:class:`UpdateGraph` states steps 1–3 and the preconditioner once. Two functions are
+built from it: :func:`build_update`, the whole update as one CasADi graph with the
+GMRES iterations unrolled (:mod:`.gmres`; it runs in CasADi's virtual machine when no
+compiler is available), and :func:`build_update_parts`, the three pieces that the
+compiled driver of :mod:`.native` calls from its GMRES loop in C.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import casadi as ca
 
@@ -30,12 +38,38 @@ UPDATE_INPUTS = ["U", "X", "Lam", "x", "p", "Udot0", "dtau", "dtau_h", "h", "zet
                  "xdot_on"]
 UPDATE_OUTPUTS = ["U_next", "Udot", "X_next", "Lam_next", "X_plan", "Lam_plan", "F_norm", "Fu_norm",
                   "gmres_residual", "cost"]
+#: what a product ``A v`` needs besides ``v`` (outputs of the "pre" piece); the last
+#: four only in multiple shooting
+PRODUCT_CONTEXT = ["U", "xh", "p", "dtau_h", "h", "Fxt", "E_scaled", "R_scaled", "Xxt", "Lxt"]
+#: the other outputs of the "pre" piece (the update's outputs that do not depend on GMRES)
+PRE_OUTPUTS = ["b", "X_plan", "Lam_plan", "F_norm", "Fu_norm", "cost"]
 
 
-def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
-                 name: str, precondition: str = "riccati",
-                 riccati: RiccatiFunctions | None = None) -> ca.Function:
-    """The update function; inputs :data:`UPDATE_INPUTS`, outputs :data:`UPDATE_OUTPUTS`.
+@dataclass
+class ProductContext:
+    """The point at which ``A v`` is differenced (names: :data:`PRODUCT_CONTEXT`)."""
+
+    U: ca.MX
+    xh: ca.MX
+    p: ca.MX
+    dtau_h: ca.MX
+    h: ca.MX
+    Fxt: ca.MX
+    E_scaled: ca.MX  # (1 - hζ) E, multiple shooting
+    R_scaled: ca.MX  # (1 - hζ) R
+    Xxt: ca.MX
+    Lxt: ca.MX
+
+    @staticmethod
+    def names(multiple: bool) -> list[str]:
+        return PRODUCT_CONTEXT if multiple else PRODUCT_CONTEXT[:6]
+
+    def values(self, multiple: bool) -> list[ca.MX]:
+        return [getattr(self, name) for name in self.names(multiple)]
+
+
+class UpdateGraph:
+    """Steps 1–3 of the module docstring and the preconditioner, as MX expressions.
 
     Parameters
     ----------
@@ -45,8 +79,6 @@ def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
         Unknowns per stage ``n_u + 2 n_dummy``.
     np_
         Number of OCP parameters.
-    k
-        GMRES iterations.
     multiple
         Multiple shooting (``X``, ``Λ`` are unknowns) or single shooting (they are
         ignored on input and returned as the rollout / costates of ``U``).
@@ -59,73 +91,152 @@ def build_update(hr: HorizonResidual, nb: int, np_: int, k: int, multiple: bool,
     riccati
         Stage functions of the Riccati preconditioner.
     """
-    if precondition == "riccati" and riccati is None:
-        raise ValueError("precondition='riccati' needs the Riccati stage functions")
-    N, nx, nu = hr.N, hr.nx, hr.nu
-    U = ca.MX.sym("U", nb, N)
-    X = ca.MX.sym("X", nx, N)
-    Lam = ca.MX.sym("Lam", nx, N)
-    x = ca.MX.sym("x", nx)
-    p = ca.MX.sym("p", np_)
-    Udot0 = ca.MX.sym("Udot0", nb, N)
-    dtau, dtau_h, h, zeta, Dt, xdot_on = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
-    zero = ca.MX.zeros(nx, N)
-    if multiple:
-        Fu, E, R = hr.residuals(U, X, Lam, x, p, dtau)
-        Xb, Lb = X, Lam
-        F_norm = ca.sqrt(ca.sumsqr(Fu) + ca.sumsqr(E) + ca.sumsqr(R))
-        c = 1 - h * zeta
-        cE, cR = c * E, c * R
-    else:
-        Fu, Xb, Lb = hr.condensed(U, x, zero, zero, p, dtau)
-        F_norm = ca.norm_fro(Fu)
-        cE = cR = zero
-    xdot = xdot_on * hr.sf.dyn(x, U[:nu, 0], p)
-    xh = x + h * xdot
-    Fxt, Xxt, Lxt = hr.condensed(U, xh, cE, cR, p, dtau_h)
-    n = nb * N
-    b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, n, 1)
-    side: list[tuple[ca.MX, ca.MX]] = []
 
-    def apply_a(v: ca.MX) -> ca.MX:
-        # the difference step is h in norm whatever |v| (a preconditioned direction
-        # can be large): A v ≈ |v| (F(U + h v/|v|) - F_xt) / h
+    def __init__(self, hr: HorizonResidual, nb: int, np_: int, multiple: bool,
+                 precondition: str = "riccati", riccati: RiccatiFunctions | None = None):
+        if precondition == "riccati" and riccati is None:
+            raise ValueError("precondition='riccati' needs the Riccati stage functions")
+        self.hr, self.nb, self.multiple, self.precondition = hr, nb, multiple, precondition
+        N, nx, nu = hr.N, hr.nx, hr.nu
+        self.n = nb * N
+        U = ca.MX.sym("U", nb, N)
+        X = ca.MX.sym("X", nx, N)
+        Lam = ca.MX.sym("Lam", nx, N)
+        x = ca.MX.sym("x", nx)
+        p = ca.MX.sym("p", np_)
+        Udot0 = ca.MX.sym("Udot0", nb, N)
+        dtau, dtau_h, h, zeta, Dt, xdot_on = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
+        self.inputs = [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on]
+        zero = ca.MX.zeros(nx, N)
+        if multiple:
+            Fu, E, R = hr.residuals(U, X, Lam, x, p, dtau)
+            Xb, Lb = X, Lam
+            F_norm = ca.sqrt(ca.sumsqr(Fu) + ca.sumsqr(E) + ca.sumsqr(R))
+            c = 1 - h * zeta
+            cE, cR = c * E, c * R
+        else:
+            Fu, Xb, Lb = hr.condensed(U, x, zero, zero, p, dtau)
+            F_norm = ca.norm_fro(Fu)
+            cE = cR = zero
+        xdot = xdot_on * hr.sf.dyn(x, U[:nu, 0], p)
+        xh = x + h * xdot
+        Fxt, Xxt, Lxt = hr.condensed(U, xh, cE, cR, p, dtau_h)
+        self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, cE, cR, Xxt, Lxt)
+        self.b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, self.n, 1)
+        self.Xb, self.Lb, self.F_norm, self.Fu_norm = Xb, Lb, F_norm, ca.norm_fro(Fu)
+        self.cost = hr.cost(Xb, U, x, p, dtau)
+        self.factors: list[ca.MX] = []
+        if precondition == "riccati":
+            self._ric = RiccatiPreconditioner(riccati, N, nx, nu, nb)
+            self.factors = self._ric.factorise(ca.horzcat(x, Xb[:, : N - 1]), U, Lb,
+                                               Xb[:, N - 1], p, dtau)
+        elif precondition == "block":
+            Xs = ca.horzcat(x, Xb[:, : N - 1])
+            self.factors = [hr.sf.hess_diag.map(N)(Xs, U, Lb, p, dtau)]
+
+    def pre_values(self) -> list[ca.MX]:
+        """The expressions named by :data:`PRE_OUTPUTS`."""
+        return [self.b, self.Xb, self.Lb, self.F_norm, self.Fu_norm, self.cost]
+
+    def product(self, ctx: ProductContext, v: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+        """``(A v, X̂, Λ̂)``: the product and the condensed states and costates along ``v``.
+
+        The difference step is ``h`` in norm whatever ``|v|`` (a preconditioned
+        direction can be large): ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h``. The
+        multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
+        """
+        hr, nb = self.hr, self.nb
+        N = hr.N
         nv = ca.norm_2(v)
         scale = ca.if_else(nv > 1e-300, nv, 1)
-        Fv, Xv, Lv = hr.condensed(U + (h / scale) * ca.reshape(v, nb, N), xh, cE, cR, p,
-                                  dtau_h)
-        side.append((Xxt + scale * (Xv - Xxt), Lxt + scale * (Lv - Lxt)))
-        return ca.reshape(scale * (Fv - Fxt) / h, n, 1)
+        Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * ca.reshape(v, nb, N), ctx.xh,
+                                  ctx.E_scaled, ctx.R_scaled, ctx.p, ctx.dtau_h)
+        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h), self.n, 1)
+        return Av, ctx.Xxt + scale * (Xv - ctx.Xxt), ctx.Lxt + scale * (Lv - ctx.Lxt)
 
-    if precondition == "riccati":
-        pc = RiccatiPreconditioner(riccati, N, nx, nu, nb)
-        pc.factorise(ca.horzcat(x, Xb[:, : N - 1]), U, Lb, Xb[:, N - 1], p, dtau)
-        precond = pc.apply
-    elif precondition == "block":
-        Xs = ca.horzcat(x, Xb[:, : N - 1])
-        A_diag = hr.sf.hess_diag.map(N)(Xs, U, Lb, p, dtau)
-        prec_map = hr.sf.precond.map(N)
+    def precond(self, factors: list[ca.MX], U: ca.MX, v: ca.MX) -> ca.MX:
+        """``M v`` for the factors of :attr:`factors` (``v`` itself without a preconditioner)."""
+        if self.precondition == "riccati":
+            return self._ric.apply(factors, U, v)
+        if self.precondition == "block":
+            N = self.hr.N
+            z = self.hr.sf.precond.map(N)(factors[0], U, ca.reshape(v, self.nb, N))
+            return ca.reshape(z, self.n, 1)
+        return v
 
-        def precond(v: ca.MX) -> ca.MX:
-            return ca.reshape(prec_map(A_diag, U, ca.reshape(v, nb, N)), n, 1)
-    else:
-        precond = None
-    udot, res, y, _ = fdgmres(apply_a, b, ca.reshape(Udot0, n, 1), k, precond)
-    Udot = ca.reshape(udot, nb, N)
-    U_next = U + Dt * Udot
-    if multiple:
-        Xh = side[0][0] + sum((y[j] * (side[j + 1][0] - Xxt) for j in range(k)), ca.MX(0))
-        Lh = side[0][1] + sum((y[j] * (side[j + 1][1] - Lxt) for j in range(k)), ca.MX(0))
-        X_next = X + Dt * (Xh - X) / h
-        L_next = Lam + Dt * (Lh - Lam) / h
-    else:
-        X_next, L_next = Xb, Lb
-    cost = hr.cost(Xb, U, x, p, dtau)
-    return ca.Function(
-        name, [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on],
-        [U_next, Udot, X_next, L_next, Xb, Lb, F_norm, ca.norm_fro(Fu), res, cost],
-        UPDATE_INPUTS, UPDATE_OUTPUTS,
-    )
+    def finish(self, udot: ca.MX, Dt: ca.MX, sides: list[tuple[ca.MX, ca.MX]],
+               y: list[ca.MX]) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+        """``(U_next, U̇, X_next, Λ_next)`` from the GMRES solution (step 5).
+
+        ``sides`` are the ``(X̂, Λ̂)`` of the products on ``U̇_0, M V_0, .., M V_{k-1}``.
+        """
+        U, X, Lam = self.inputs[:3]
+        Udot = ca.reshape(udot, self.nb, self.hr.N)
+        if not self.multiple:
+            return U + Dt * Udot, Udot, self.Xb, self.Lb
+        h, Xxt, Lxt = self.ctx.h, self.ctx.Xxt, self.ctx.Lxt
+        k = len(y)
+        Xh = sides[0][0] + sum((y[j] * (sides[j + 1][0] - Xxt) for j in range(k)), ca.MX(0))
+        Lh = sides[0][1] + sum((y[j] * (sides[j + 1][1] - Lxt) for j in range(k)), ca.MX(0))
+        return U + Dt * Udot, Udot, X + Dt * (Xh - X) / h, Lam + Dt * (Lh - Lam) / h
+
+
+def build_update(graph: UpdateGraph, k: int, name: str) -> ca.Function:
+    """The whole update as one graph; inputs :data:`UPDATE_INPUTS`, outputs :data:`UPDATE_OUTPUTS`.
+
+    ``k`` GMRES iterations, unrolled.
+    """
+    sides: list[tuple[ca.MX, ca.MX]] = []
+    ctx, U = graph.ctx, graph.inputs[0]
+
+    def apply_a(v: ca.MX) -> ca.MX:
+        Av, Xs, Ls = graph.product(ctx, v)
+        sides.append((Xs, Ls))
+        return Av
+
+    def precond(v: ca.MX) -> ca.MX:
+        return graph.precond(graph.factors, U, v)
+
+    Udot0, Dt = graph.inputs[5], graph.inputs[10]
+    udot, res, y, _ = fdgmres(apply_a, graph.b, ca.reshape(Udot0, graph.n, 1), k,
+                              precond if graph.precondition != "none" else None)
+    U_next, Udot, X_next, L_next = graph.finish(udot, Dt, sides, y)
+    b, Xb, Lb, F_norm, Fu_norm, cost = graph.pre_values()
+    return ca.Function(name, graph.inputs,
+                       [U_next, Udot, X_next, L_next, Xb, Lb, F_norm, Fu_norm, res, cost],
+                       UPDATE_INPUTS, UPDATE_OUTPUTS)
+
+
+def build_update_parts(graph: UpdateGraph, name: str) -> tuple[ca.Function, ...]:
+    """``(pre, product, precond)``: the pieces the compiled driver calls (:mod:`.native`).
+
+    * ``pre``: :data:`UPDATE_INPUTS` → :data:`PRE_OUTPUTS`, :data:`PRODUCT_CONTEXT`
+      (named ``ctx_*``) and the preconditioner's factors (``factor*``) — everything
+      but the GMRES iterations;
+    * ``product``: (context, ``v``) → ``(A v, X̂, Λ̂)``, one ``F`` evaluation (``A v``
+      alone in single shooting);
+    * ``precond``: (factors, ``U``, ``v``) → ``M v``.
+    """
+    multiple = graph.multiple
+    ctx_names = ProductContext.names(multiple)
+    ctx_values = graph.ctx.values(multiple)
+    ctx_sym = [ca.MX.sym(nm, e.sparsity()) for nm, e in zip(ctx_names, ctx_values, strict=True)]
+    zero = ca.MX.zeros(graph.hr.nx, graph.hr.N)
+    ctx = ProductContext(*ctx_sym, *([] if multiple else [zero] * 4))
+    v = ca.MX.sym("v", graph.n)
+    fac_sym = [ca.MX.sym(f"factor{i}", f.sparsity()) for i, f in enumerate(graph.factors)]
+    pre_names = (PRE_OUTPUTS + [f"ctx_{nm}" for nm in ctx_names]
+                 + [f"factor{i}" for i in range(len(fac_sym))])
+    pre = ca.Function(f"{name}_pre", graph.inputs,
+                      graph.pre_values() + ctx_values + graph.factors, UPDATE_INPUTS, pre_names)
+    Av, Xs, Ls = graph.product(ctx, v)
+    outs, out_names = ([Av, Xs, Ls], ["Av", "X_side", "Lam_side"]) if multiple else ([Av], ["Av"])
+    product = ca.Function(f"{name}_product", [*ctx_sym, v], outs, [*ctx_names, "v"], out_names)
+    U = ca.MX.sym("U", graph.ctx.U.sparsity())
+    precond = ca.Function(f"{name}_precond", [*fac_sym, U, v],
+                          [graph.precond(fac_sym, U, v)],
+                          [f"factor{i}" for i in range(len(fac_sym))] + ["U", "v"], ["z"])
+    return pre, product, precond
 
 
 def build_residual(hr: HorizonResidual, nb: int, np_: int, multiple: bool,
