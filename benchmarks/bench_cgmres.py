@@ -4,7 +4,11 @@ For 1D ``1S``, each N in ``--N``, k in ``--k``, preconditioner in
 ``--precondition`` and both variants, it times (in the same process, CPU-time
 medians over ``--reps`` batches of 10 calls) one compiled F evaluation and one
 compiled continuation update at a converged point, and prints the ratio
-``update / ((k + 3) F)`` (the target is <= 1.5 at N = 30, k = 10). With
+``update / ((k + 3) F)`` (the target is <= 1.5 at N = 30, k = 10). Both are
+called from Python through :class:`~mpcbench.fastcall.FastCall`, as the backend calls
+them, so both times include copying the inputs; the columns "in C" time the same
+calls again on inputs already in place (``FastCall.again``), the compiled code
+alone, and give the same ratio of those. With
 ``riccati`` the update includes the factorisation of the preconditioner and
 ``k + 1`` applications of it. ``solve()`` is one whole backend call in the
 default corrector mode at a converged point without shift (one update, which
@@ -78,10 +82,15 @@ def bench(N: int, k: int, variant: str, reps: int,
 
     t_f = _median_time(f_eval, reps)
     t_u = _median_time(update, reps)
+    f_eval()
+    t_fc = _median_time(s.residual_call.again, reps)
+    update()
+    t_uc = _median_time(s.update_call.again, reps)
     t_solve = _median_time(lambda: s.solve(x0, None, None), reps // 3 or 1)
     return {"N": N, "k": k, "variant": variant, "precondition": precondition,
             "F_us": 1e6 * t_f, "update_us": 1e6 * t_u, "ratio": t_u / ((k + 3) * t_f),
-            "solve_us": 1e6 * t_solve}
+            "F_c_us": 1e6 * t_fc, "update_c_us": 1e6 * t_uc,
+            "ratio_c": t_uc / ((k + 3) * t_fc), "solve_us": 1e6 * t_solve}
 
 
 THESIS_SCENARIOS = {"1d": ["none", "1S", "2S", "1SA", "2SA"],
@@ -130,15 +139,16 @@ def main() -> None:
                   f"{r['updates']:.2f} | {r['step_ms']:.2f} | {r['F_median']:.1e} |", flush=True)
         return
     print("| variant | preconditioner | N | k | F eval (µs) | update (µs) | update/((k+3)F) "
-          "| solve() (µs) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| F in C (µs) | update in C (µs) | ratio in C | solve() (µs) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for precondition in args.precondition:
         for variant in args.variants:
             for N in args.N:
                 for k in args.k:
                     r = bench(N, k, variant, args.reps, precondition)
                     print(f"| {variant} | {precondition} | {N} | {k} | {r['F_us']:.1f} | "
-                          f"{r['update_us']:.1f} | {r['ratio']:.2f} | {r['solve_us']:.1f} |",
+                          f"{r['update_us']:.1f} | {r['ratio']:.2f} | {r['F_c_us']:.1f} | "
+                          f"{r['update_c_us']:.1f} | {r['ratio_c']:.2f} | {r['solve_us']:.1f} |",
                           flush=True)
 
 

@@ -54,6 +54,13 @@ class FastCall:
                 o[:] = np.asarray(r.nonzeros() if hasattr(r, "nonzeros") else r).reshape(-1)
         return self.out
 
+    def again(self) -> list[np.ndarray]:
+        """Evaluate once more on the inputs of the last call (no copying: the C time alone)."""
+        if self._buf is not None:
+            self._trigger()
+            return self.out
+        return self(*self.args)
+
     def arrays(self, *inputs: np.ndarray | float) -> list[np.ndarray]:
         """Evaluate; every output as a new dense array of its shape (``(n, m)``)."""
         out = self(*inputs)

@@ -158,6 +158,23 @@ def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, preco
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-7 * max(np.max(np.abs(b)), 1e-12))
 
 
+def test_corrector_update_reuses_F_as_F_xt(problem, nlp):
+    """With ẋ switched off the single-shooting update skips ``F_xt`` (it equals ``F``):
+    the result is the one of the full computation (``ẋ`` scaled by 1e-300, which leaves
+    ``x + hẋ = x`` but takes the branch that evaluates ``F_xt``)."""
+    s = _solver(nlp, "single", k=3)
+    U, _, _ = _random_unknowns(s, np.random.default_rng(5))
+    x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
+    st = s._state_from(U, x0, s.ocp.p_default)
+    args = (st["U"], st["X"], st["Lam"], x0, s.ocp.p_default, st["Udot"], s.ocp.dt, s.ocp.dt,
+            s.opts.h, s.zeta, s.Dt)
+    skipped = s.update_call.arrays(*args, 0.0)
+    full = s.update_call.arrays(*args, 1e-300)
+    assert float(full[6].item()) > 1e-2
+    for a, b in zip(skipped, full, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("robot_x", [1.25, -9.8])  # -9.8: inside the barrier margin
 def test_single_shooting_F_is_gradient_of_lagrangian(problem, nlp, robot_x):
     s = _solver(nlp, "single")

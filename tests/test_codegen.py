@@ -83,3 +83,19 @@ def test_a_compiler_without_native_flags_gets_the_portable_ones(tmp_path, monkey
     x = np.array([0.3, -1.2, 2.0])
     assert float(compiled(x)) == pytest.approx(float(_fun(2.0)(x)), rel=1e-14)
     assert compiled.class_name() == "External"  # compiled, not the given function
+
+
+def test_fastcall_again_repeats_the_last_evaluation():
+    """``FastCall.again`` evaluates the inputs of the last call once more (benchmarks use it
+    to time the compiled code alone)."""
+    from mpcbench.fastcall import FastCall
+
+    f = _fun(2.0)
+    call = FastCall(f)
+    x1, x2 = np.array([0.3, -1.2, 2.0]), np.array([1.0, 0.5, -0.1])
+    first = float(call(x1)[0][0])
+    assert first == pytest.approx(float(f(x1)), rel=1e-14)
+    call.out[0][:] = 0.0  # the buffer is refilled by the evaluation, not left over
+    assert float(call.again()[0][0]) == first
+    call(x2)
+    assert float(call.again()[0][0]) == pytest.approx(float(f(x2)), rel=1e-14)

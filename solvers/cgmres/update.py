@@ -15,7 +15,8 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 
 That is ``k + 3`` evaluations of ``F`` per update. With ``ẋ`` switched off and
 ``ζ = 1/Δt`` the same function is one inexact Newton–GMRES step on ``F(·, x) = 0``,
-which is how the backend initialises.
+which is how the backend initialises and corrects; in single shooting ``F_xt = F``
+is then not evaluated again (``k + 2`` evaluations).
 
 :class:`UpdateGraph` states steps 1–3 and the preconditioner once. Two functions are
 built from it: :func:`build_update`, the whole update as one CasADi graph with the
@@ -120,7 +121,11 @@ class UpdateGraph:
             cE = cR = zero
         xdot = xdot_on * hr.sf.dyn(x, U[:nu, 0], p)
         xh = x + h * xdot
-        Fxt, Xxt, Lxt = hr.condensed(U, xh, cE, cR, p, dtau_h)
+        if multiple:
+            Fxt, Xxt, Lxt = hr.condensed(U, xh, cE, cR, p, dtau_h)
+        else:  # with ẋ switched off and Δτ unchanged (the corrector) F_xt is F itself
+            same = ca.logic_and(xdot_on == 0, dtau_h == dtau)
+            Fxt, Xxt, Lxt = _unless(same, hr, (Fu, Xb, Lb), U, xh, p, dtau_h)
         self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, cE, cR, Xxt, Lxt)
         self.b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, self.n, 1)
         self.Xb, self.Lb, self.F_norm, self.Fu_norm = Xb, Lb, F_norm, ca.norm_fro(Fu)
@@ -179,6 +184,21 @@ class UpdateGraph:
         Xh = sides[0][0] + sum((y[j] * (sides[j + 1][0] - Xxt) for j in range(k)), ca.MX(0))
         Lh = sides[0][1] + sum((y[j] * (sides[j + 1][1] - Lxt) for j in range(k)), ca.MX(0))
         return U + Dt * Udot, Udot, X + Dt * (Xh - X) / h, Lam + Dt * (Lh - Lam) / h
+
+
+def _unless(same: ca.MX, hr: HorizonResidual, known: tuple[ca.MX, ca.MX, ca.MX], U: ca.MX,
+            x: ca.MX, p: ca.MX, dtau: ca.MX) -> tuple[ca.MX, ...]:
+    """``known`` where ``same`` holds, else the single-shooting ``(F, X, Λ)`` at ``(U, x, Δτ)``.
+
+    A conditional call: only the chosen branch is evaluated.
+    """
+    syms = [ca.MX.sym(f"a{i}", e.sparsity()) for i, e in enumerate([U, x, p, dtau, *known])]
+    zero = ca.MX.zeros(hr.nx, hr.N)
+    computed = ca.Function("cg_residual_at", syms, list(hr.condensed(*syms[:2], zero, zero,
+                                                                      *syms[2:4])))
+    passed = ca.Function("cg_residual_known", syms, syms[4:])
+    switch = ca.Function.if_else("cg_residual_unless", passed, computed)
+    return tuple(switch(same, U, x, p, dtau, *known))
 
 
 def build_update(graph: UpdateGraph, k: int, name: str) -> ca.Function:
