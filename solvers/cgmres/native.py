@@ -22,11 +22,13 @@ what the unrolled graph computes (``tests/test_cgmres.py`` compares the two).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from importlib import resources
 
 import casadi as ca
 
 from mpcbench.codegen import compile_source
+from solvers.cgmres.riccati import RiccatiFunctions
 from solvers.cgmres.update import (
     UPDATE_INPUTS,
     UPDATE_OUTPUTS,
@@ -37,16 +39,24 @@ from solvers.cgmres.update import (
 
 
 def compile_update(graph: UpdateGraph, k: int, name: str, others: list[ca.Function],
-                   tag: str, flags: str) -> list[ca.Function] | None:
+                   tag: str, flags: str, riccati: RiccatiFunctions | None = None
+                   ) -> list[ca.Function] | None:
     """``[update, *others]`` loaded from one compiled library; ``None`` without a compiler.
 
     ``others`` are further functions (the residual) compiled into the same library.
+    With the Riccati preconditioner its two sweeps are loops in C over the stage
+    functions of ``riccati`` (no reordering of the vectors between stages).
     """
     pre, product, precond = build_update_parts(graph, name)
+    sweeps = graph.precondition == "riccati"
+    if sweeps and riccati is None:
+        raise ValueError("the Riccati sweeps need the Riccati stage functions")
+    pieces = [pre, product] + ([riccati.backward, riccati.forward] if sweeps else [precond])
     gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
-    for fun in [pre, product, precond, *others]:
+    for fun in [*pieces, *others]:
         gen.add(fun)
-    source = gen.dump() + _template() + driver_source(graph, k, name, pre, product, precond)
+    prec = _riccati_sweeps(graph, pre, riccati) if sweeps else precond
+    source = gen.dump() + _template() + driver_source(graph, k, name, pre, product, prec)
     lib = compile_source(source, tag, flags)
     if lib is None:
         return None
@@ -61,18 +71,94 @@ def _dense_pattern(shape: tuple[int, int]) -> str:
     return f"{{{shape[0]}, {shape[1]}, 1}}"
 
 
+def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) -> Sweeps:
+    """The C preconditioner: backward then forward sweep, one stage function call per stage.
+
+    The factors ``[A, B, R̄⁻¹, K]`` are stored in the recursion's (reversed) stage order
+    (:meth:`.riccati.RiccatiPreconditioner.factorise`); the loops index them so.
+    """
+    nx, N, nb = graph.hr.nx, graph.hr.N, graph.nb
+    nu = rf.backward.nnz_out(1)
+    names = [pre.name_out(i) for i in range(pre.n_out())]
+    first = names.index("factor0")
+    size = [pre.size1_out(first + i) for i in range(4)]  # per stage
+    offs = _offsets(pre)
+    fa, fb, fr, fk = (offs[f"factor{i}"] for i in range(4))
+    bwd, fwd = rf.backward.name(), rf.forward.name()
+    body = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
+                   casadi_real* out) {{
+  /* M v: kappa and the costate-like s backward, then dx forward (riccati.py) */
+  cg_data* c = (cg_data*)data;
+  casadi_real *s = c->sweep, *s1 = s + {nx}, *kap = s1 + {nx}, *tmp;
+  casadi_int i, r, st;
+  (void)j;
+  for (i = 0; i < {nx}; ++i) s[i] = 0;
+  for (r = 0; r < {N}; ++r) {{ /* backward: the r-th factor column is stage N - 1 - r */
+    st = {N - 1} - r;
+    c->arg[0] = s;
+    c->arg[1] = c->pre + {fa} + r * {size[0]};
+    c->arg[2] = c->pre + {fb} + r * {size[1]};
+    c->arg[3] = c->pre + {fr} + r * {size[2]};
+    c->arg[4] = c->pre + {fk} + r * {size[3]};
+    c->arg[5] = c->U + st * {nb};
+    c->arg[6] = v + st * {nb};
+    c->res[0] = s1;
+    c->res[1] = kap + st * {nu};
+    if ({bwd}(c->arg, c->res, c->iw, c->w, 0)) return 1;
+    tmp = s; s = s1; s1 = tmp;
+  }}
+  for (i = 0; i < {nx}; ++i) s[i] = 0;
+  for (st = 0; st < {N}; ++st) {{ /* forward: dx and the stage's correction z */
+    r = {N - 1} - st;
+    c->arg[0] = s;
+    c->arg[1] = c->pre + {fa} + r * {size[0]};
+    c->arg[2] = c->pre + {fb} + r * {size[1]};
+    c->arg[3] = c->pre + {fk} + r * {size[3]};
+    c->arg[4] = kap + st * {nu};
+    c->arg[5] = c->U + st * {nb};
+    c->arg[6] = v + st * {nb};
+    c->res[0] = s1;
+    c->res[1] = out + st * {nb};
+    if ({fwd}(c->arg, c->res, c->iw, c->w, 0)) return 1;
+    tmp = s; s = s1; s1 = tmp;
+  }}
+  return 0;
+}}
+"""
+    return Sweeps(body, [bwd, fwd], 2 * nx + nu * N)
+
+
+@dataclass
+class Sweeps:
+    """A preconditioner written in C: its source, the functions it calls, its scratch size."""
+
+    source: str
+    calls: list[str]
+    scratch: int
+
+
+def _offsets(pre: ca.Function) -> dict[str, int]:
+    """Where each output of ``pre`` starts when they are packed one after another."""
+    offsets, total = {}, 0
+    for i in range(pre.n_out()):
+        offsets[pre.name_out(i)] = total
+        total += pre.nnz_out(i)
+    return offsets
+
+
 def driver_source(graph: UpdateGraph, k: int, name: str, pre: ca.Function,
-                  product: ca.Function, precond: ca.Function) -> str:
-    """C source of the driver ``name`` (needs the pieces and ``fdgmres.c`` before it)."""
+                  product: ca.Function, precond: ca.Function | Sweeps) -> str:
+    """C source of the driver ``name`` (needs the pieces and ``fdgmres.c`` before it).
+
+    ``precond`` is the generated preconditioner function or a preconditioner in C.
+    """
     n = graph.n
     nx, N = graph.hr.nx, graph.hr.N
     ns = nx * N if graph.multiple else 0
     ctx_names = ProductContext.names(graph.multiple)
     pre_names = [pre.name_out(i) for i in range(pre.n_out())]
-    offsets, total = {}, 0
-    for i, nm in enumerate(pre_names):  # the pre outputs, packed at the start of w
-        offsets[nm] = total
-        total += pre.nnz_out(i)
+    offsets = _offsets(pre)  # the pre outputs, packed at the start of w
+    total = sum(pre.nnz_out(i) for i in range(pre.n_out()))
     n_fac = len(graph.factors)
     use_prec = graph.precondition != "none"
     in_shapes = [graph.inputs[i].shape for i in range(len(UPDATE_INPUTS))]
@@ -85,8 +171,11 @@ def driver_source(graph: UpdateGraph, k: int, name: str, pre: ca.Function,
     xo = f"{gw} + CG_FDGMRES_WORK({n}, {k})"
     yo = f"{xo} + {n}"
     so = f"{yo} + {k}"
-    sub = f"{so} + {2 * (k + 1) * ns}"
-    subs = [pre.name(), product.name()] + ([precond.name()] if use_prec else [])
+    sweeps = isinstance(precond, Sweeps)
+    sw = f"{so} + {2 * (k + 1) * ns}"  # the C preconditioner's scratch
+    sub = f"{sw} + {precond.scratch if sweeps else 0}"
+    subs = [pre.name(), product.name()] + (
+        (precond.calls if sweeps else [precond.name()]) if use_prec else [])
 
     def sparsity_block(kind: str, shapes: list[tuple[int, int]]) -> str:
         lines = [f"static const casadi_int {name}_sp_{kind}{i}[3] = {_dense_pattern(s)};"
@@ -145,7 +234,12 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_{kind}(casadi_int i) {{
         finish_multiple = f"""
   if (res[2]) for (i = 0; i < {ns or nx * N}; ++i) res[2][i] = pre[{offsets["X_plan"]} + i];
   if (res[3]) for (i = 0; i < {ns or nx * N}; ++i) res[3][i] = pre[{offsets["Lam_plan"]} + i];"""
-    prec_fn = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
+    if not use_prec:
+        prec_fn = ""
+    elif sweeps:
+        prec_fn = precond.source
+    else:
+        prec_fn = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
                    casadi_real* out) {{
   cg_data* c = (cg_data*)data;
   (void)j;
@@ -155,7 +249,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_{kind}(casadi_int i) {{
   c->res[0] = out;
   return {precond.name()}(c->arg, c->res, c->iw, c->w, 0);
 }}
-""" if use_prec else ""
+"""
     n_in, n_out = len(UPDATE_INPUTS), len(UPDATE_OUTPUTS)
     return f"""
 /* ---- the update {name}: pieces generated above, GMRES loop of fdgmres.c ---- */
@@ -169,6 +263,7 @@ typedef struct {{
   const casadi_real* pre;
   const casadi_real* U;
   casadi_real* sides;
+  casadi_real* sweep;
 }} cg_data;
 
 static int cg_apply(void* data, casadi_int j, const casadi_real* v, casadi_real* out) {{
@@ -205,6 +300,7 @@ CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casa
   c.pre = pre;
   c.U = U;
   c.sides = sides;
+  c.sweep = w + {sw};
   if (cg_fdgmres({n}, {k}, pre + {b_off}, Udot0, cg_apply, {"cg_prec" if use_prec else "0"},
                  &c, x, &resid, y, gw)) return 1;
   if (res[0]) for (i = 0; i < {n}; ++i) res[0][i] = U[i] + Dt * x[i];

@@ -231,20 +231,20 @@ class RiccatiPreconditioner:
                   dtau: ca.MX) -> list[ca.MX]:
         """The factors at ``Xs = [x_0..x_{N-1}]``, ``Lam = [λ_1..λ_N]``, ``xN`` the last state.
 
-        ``[A, B, R̄⁻¹, K, U]`` in reversed stage order (the backward sweep's),
-        ``[A, B, K]`` in stage order (the forward sweep's).
+        ``[A, B, R̄⁻¹, K]``, one column per stage in the order the recursion meets
+        them (reversed: column ``r`` is stage ``N - 1 - r``).
         """
         rev = self._rev
         PN = self.rf.terminal(xN, p, dtau)
-        Urev = U[:, rev]
-        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], Urev, Lam[:, rev], p, dtau)
-        return [A, B, Ri, K, Urev, A[:, rev], B[:, rev], K[:, rev]]
+        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau)
+        return [A, B, Ri, K]
 
     def apply(self, factors: list[ca.MX], U: ca.MX, r: ca.MX) -> ca.MX:
         """``M r`` for ``r`` an ``(n_ū N) × 1`` vector (stage-major like ``vec(U)``)."""
         rev = self._rev
-        A, B, Ri, K, Urev, Af, Bf, Kf = factors
+        A, B, Ri, K = factors
         Rm = ca.reshape(r, self.nb, self.N)
-        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), A, B, Ri, K, Urev, Rm[:, rev])
-        _, z = self._fwd(ca.MX.zeros(self.nx, 1), Af, Bf, Kf, kap[:, rev], U, Rm)
+        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), A, B, Ri, K, U[:, rev], Rm[:, rev])
+        _, z = self._fwd(ca.MX.zeros(self.nx, 1), A[:, rev], B[:, rev], K[:, rev],
+                         kap[:, rev], U, Rm)
         return ca.reshape(z, self.nb * self.N, 1)

@@ -251,7 +251,8 @@ class CgmresSolver:
         compiled = transcription.compiled if opts.compiled is None else opts.compiled
         funs = None
         if compiled:  # GMRES in C around the generated pieces; long vector loops
-            funs = compile_update(graph, opts.k, "cg_update", others, tag, VECTOR_FLAGS)
+            funs = compile_update(graph, opts.k, "cg_update", others, tag, VECTOR_FLAGS,
+                                  riccati)
         if funs is None:  # no compiler: the unrolled graph in CasADi's virtual machine
             funs = [build_update(graph, opts.k, "cg_update"), *others]
         self.update_fn, self.residual_fn, self.rollout_fn = funs
