@@ -85,6 +85,12 @@ def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) 
     offs = _offsets(pre)
     fa, fb, fr, fk = (offs[f"factor{i}"] for i in range(4))
     bwd, fwd = rf.backward.name(), rf.forward.name()
+    A, B = f"c->pre + {fa} + r * {size[0]}", f"c->pre + {fb} + r * {size[1]}"
+    Ri, K = f"c->pre + {fr} + r * {size[2]}", f"c->pre + {fk} + r * {size[3]}"
+    Ust, vst = f"c->U + st * {nb}", f"v + st * {nb}"
+    backward = _stage_call(bwd, ["s", A, B, Ri, K, Ust, vst], ["s1", f"kap + st * {nu}"])
+    forward = _stage_call(fwd, ["s", A, B, K, f"kap + st * {nu}", Ust, vst],
+                          ["s1", f"out + st * {nb}"])
     body = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
                    casadi_real* out) {{
   /* M v: kappa and the costate-like s backward, then dx forward (riccati.py) */
@@ -95,37 +101,27 @@ def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) 
   for (i = 0; i < {nx}; ++i) s[i] = 0;
   for (r = 0; r < {N}; ++r) {{ /* backward: the r-th factor column is stage N - 1 - r */
     st = {N - 1} - r;
-    c->arg[0] = s;
-    c->arg[1] = c->pre + {fa} + r * {size[0]};
-    c->arg[2] = c->pre + {fb} + r * {size[1]};
-    c->arg[3] = c->pre + {fr} + r * {size[2]};
-    c->arg[4] = c->pre + {fk} + r * {size[3]};
-    c->arg[5] = c->U + st * {nb};
-    c->arg[6] = v + st * {nb};
-    c->res[0] = s1;
-    c->res[1] = kap + st * {nu};
-    if ({bwd}(c->arg, c->res, c->iw, c->w, 0)) return 1;
+{backward}
     tmp = s; s = s1; s1 = tmp;
   }}
   for (i = 0; i < {nx}; ++i) s[i] = 0;
   for (st = 0; st < {N}; ++st) {{ /* forward: dx and the stage's correction z */
     r = {N - 1} - st;
-    c->arg[0] = s;
-    c->arg[1] = c->pre + {fa} + r * {size[0]};
-    c->arg[2] = c->pre + {fb} + r * {size[1]};
-    c->arg[3] = c->pre + {fk} + r * {size[3]};
-    c->arg[4] = kap + st * {nu};
-    c->arg[5] = c->U + st * {nb};
-    c->arg[6] = v + st * {nb};
-    c->res[0] = s1;
-    c->res[1] = out + st * {nb};
-    if ({fwd}(c->arg, c->res, c->iw, c->w, 0)) return 1;
+{forward}
     tmp = s; s = s1; s1 = tmp;
   }}
   return 0;
 }}
 """
     return Sweeps(body, [bwd, fwd], 2 * nx + nu * N)
+
+
+def _stage_call(fn: str, args: list[str], res: list[str]) -> str:
+    """C lines calling the generated function ``fn`` on the given argument pointers."""
+    lines = [f"    c->arg[{i}] = {a};" for i, a in enumerate(args)]
+    lines += [f"    c->res[{i}] = {r};" for i, r in enumerate(res)]
+    lines.append(f"    if ({fn}(c->arg, c->res, c->iw, c->w, 0)) return 1;")
+    return "\n".join(lines)
 
 
 @dataclass
