@@ -11,7 +11,9 @@ update) calls them:
 
 1. ``pre`` — ``F``, ``F_xt``, the right-hand side, the preconditioner's
    factorisation and the plan's cost;
-2. the GMRES loop, calling ``product`` (one ``F`` each) and ``precond``;
+2. the GMRES loop, calling ``product`` (one ``F`` each) and the preconditioner
+   (the Riccati preconditioner's two sweeps are C loops over its stage functions,
+   ``precond`` otherwise);
 3. ``U ← U + Δt U̇`` (multiple shooting: ``X, Λ`` from the products' side outputs).
 
 The driver exposes CasADi's external-function interface with the inputs and
