@@ -10,7 +10,8 @@ them, so both times include copying the inputs; the columns "in C" time the same
 calls again on inputs already in place (``FastCall.again``), the compiled code
 alone, and give the same ratio of those. With
 ``riccati`` the update includes the factorisation of the preconditioner and
-``k + 1`` applications of it. ``solve()`` is one whole backend call in the
+``k`` applications of it (``k + 1`` in CasADi's VM, where the update is the
+unrolled graph). ``solve()`` is one whole backend call in the
 default corrector mode at a converged point without shift (one update, which
 finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
 times (several updates, occasional Ipopt re-solves) are in the run traces.
