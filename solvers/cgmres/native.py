@@ -198,7 +198,8 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_{kind}(casadi_int i) {{
 }}
 """
 
-    ctx_set = "\n".join(f"  c->arg[{i}] = c->pre + {offsets['ctx_' + nm]};"
+    ctx_set = "\n".join(f"  c->arg[{i}] = "
+                        + ("c->U" if nm == "U" else f"c->pre + {offsets['ctx_' + nm]}") + ";"
                         for i, nm in enumerate(ctx_names))
     fac_set = "\n".join(f"  c->arg[{i}] = c->pre + {offsets[f'factor{i}']};"
                         for i in range(n_fac))
@@ -285,7 +286,6 @@ CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casa
   cg_data c;
   (void)mem;
   for (i = 0; i < {n_in}; ++i) arg1[i] = arg[i];
-  for (i = 0; i < {len(pre_names)}; ++i) res1[i] = 0;
 {chr(10).join(f"  res1[{i}] = pre + {offsets[nm]};" for i, nm in enumerate(pre_names))}
   if ({pre.name()}(arg1, res1, iw, subw, 0)) return 1;
   U = arg[0] ? arg[0] : cg_zeros;

@@ -149,9 +149,9 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     return RiccatiFunctions(factor, terminal, backward, forward)
 
 
-def _lower_indices(n: int, strict: bool = False) -> list[tuple[int, int]]:
+def _lower_indices(n: int) -> list[tuple[int, int]]:
     """``(i, j)`` of the lower triangle of an ``n × n`` matrix, column by column."""
-    return [(i, j) for j in range(n) for i in range(j + int(strict), n)]
+    return [(i, j) for j in range(n) for i in range(j, n)]
 
 
 def _entries(M: ca.SX, index: list[tuple[int, int]]) -> ca.SX:

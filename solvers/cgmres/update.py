@@ -117,7 +117,6 @@ class UpdateGraph:
             cE, cR = c * E, c * R
         else:
             Fu, Xb, Lb = hr.condensed(U, x, zero, zero, p, dtau)
-            F_norm = ca.norm_fro(Fu)
             cE = cR = zero
         xdot = xdot_on * hr.sf.dyn(x, U[:nu, 0], p)
         xh = x + h * xdot
@@ -128,7 +127,8 @@ class UpdateGraph:
             Fxt, Xxt, Lxt = _unless(same, hr, (Fu, Xb, Lb), U, xh, p, dtau_h)
         self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, cE, cR, Xxt, Lxt)
         self.b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, self.n, 1)
-        self.Xb, self.Lb, self.F_norm, self.Fu_norm = Xb, Lb, F_norm, ca.norm_fro(Fu)
+        self.Xb, self.Lb, self.Fu_norm = Xb, Lb, ca.norm_fro(Fu)
+        self.F_norm = F_norm if multiple else self.Fu_norm
         self.cost = hr.cost(Xb, U, x, p, dtau)
         self.factors: list[ca.MX] = []
         if precondition == "riccati":
@@ -193,9 +193,8 @@ def _unless(same: ca.MX, hr: HorizonResidual, known: tuple[ca.MX, ca.MX, ca.MX],
     A conditional call: only the chosen branch is evaluated.
     """
     syms = [ca.MX.sym(f"a{i}", e.sparsity()) for i, e in enumerate([U, x, p, dtau, *known])]
-    zero = ca.MX.zeros(hr.nx, hr.N)
-    computed = ca.Function("cg_residual_at", syms, list(hr.condensed(*syms[:2], zero, zero,
-                                                                      *syms[2:4])))
+    residual = build_residual(hr, U.shape[0], p.shape[0], False, "cg_residual_at")
+    computed = ca.Function("cg_residual_computed", syms, residual(*syms[:4]))
     passed = ca.Function("cg_residual_known", syms, syms[4:])
     switch = ca.Function.if_else("cg_residual_unless", passed, computed)
     return tuple(switch(same, U, x, p, dtau, *known))
@@ -231,8 +230,8 @@ def build_update_parts(graph: UpdateGraph, name: str) -> tuple[ca.Function, ...]
     """``(pre, product, precond)``: the pieces the compiled driver calls (:mod:`.native`).
 
     * ``pre``: :data:`UPDATE_INPUTS` → :data:`PRE_OUTPUTS`, :data:`PRODUCT_CONTEXT`
-      (named ``ctx_*``) and the preconditioner's factors (``factor*``) — everything
-      but the GMRES iterations;
+      but ``U`` (named ``ctx_*``) and the preconditioner's factors (``factor*``) —
+      everything but the GMRES iterations;
     * ``product``: (context, ``v``) → ``(A v, X̂, Λ̂)``, one ``F`` evaluation (``A v``
       alone in single shooting);
     * ``precond``: (factors, ``U``, ``v``) → ``M v``.
@@ -245,10 +244,13 @@ def build_update_parts(graph: UpdateGraph, name: str) -> tuple[ca.Function, ...]
     ctx = ProductContext(*ctx_sym, *([] if multiple else [zero] * 4))
     v = ca.MX.sym("v", graph.n)
     fac_sym = [ca.MX.sym(f"factor{i}", f.sparsity()) for i, f in enumerate(graph.factors)]
-    pre_names = (PRE_OUTPUTS + [f"ctx_{nm}" for nm in ctx_names]
+    # U is the update's own input: the driver passes it on rather than a copy
+    pre_ctx = [(nm, e) for nm, e in zip(ctx_names, ctx_values, strict=True) if nm != "U"]
+    pre_names = (PRE_OUTPUTS + [f"ctx_{nm}" for nm, _ in pre_ctx]
                  + [f"factor{i}" for i in range(len(fac_sym))])
     pre = ca.Function(f"{name}_pre", graph.inputs,
-                      graph.pre_values() + ctx_values + graph.factors, UPDATE_INPUTS, pre_names)
+                      graph.pre_values() + [e for _, e in pre_ctx] + graph.factors,
+                      UPDATE_INPUTS, pre_names)
     Av, Xs, Ls = graph.product(ctx, v)
     outs, out_names = ([Av, Xs, Ls], ["Av", "X_side", "Lam_side"]) if multiple else ([Av], ["Av"])
     product = ca.Function(f"{name}_product", [*ctx_sym, v], outs, [*ctx_names, "v"], out_names)
