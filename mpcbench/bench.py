@@ -64,7 +64,7 @@ class Suite:
 
 SUITES = {
     "default": Suite(
-        name="default", version=2, network="1d", settings={"N": 15},
+        name="default", version=3, network="1d", settings={"N": 15, "regime": "binding"},
         scenarios=("1S", "2SA"),
         solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {}), ("sqp:osqp", {"preset": "mpc"}),
                  ("sqp-rti:osqp", {"preset": "mpc"}), ("cgmres:single", {}),

@@ -1,9 +1,28 @@
 """Closed-loop metrics of one run, as in the thesis' Tables 5.1/5.2.
 
-Per output (pool) ``i``:
+Per output (pool) ``i``, over the run's samples ``k``:
 
-* violation % = 100 × share of samples whose true value exceeds its upper limit;
-* MAE = mean |true value − reference|.
+* ``violation_pct_i`` = 100 × share of samples whose true value exceeds its
+  upper limit (a count);
+* ``predicted_violation_pct_i`` = mean of ``100 (1 − p_i)``, ``p_i`` the
+  satisfaction probability (4.29) from the controller's own mean and variance at
+  the sample — a continuous quantity, the one the thesis' tables evidently print
+  (entries far below one sample in 50 × 2000);
+* ``exceedance_i`` = mean of ``max(0, true value − limit)`` (output units): the
+  depth of the violations, which separates controllers with equal counts;
+* ``mae_i`` = mean |true value − reference|.
+
+Jointly: ``joint_violation_pct`` (share of samples with *some* output above its
+limit, in %), ``joint_satisfaction`` (share with every output within its limit:
+the empirical counterpart of θ), ``chance_margin_p50`` (median of ``Π p_i − θ``
+at the applied plan's first stage, the controller's state) and
+``chance_active_share`` (share of steps with ``Π p_i − θ < 0.05``: the barrier
+(4.31) acts).
+
+**Attribution.** A step whose plan came from another solver (a backend's extra
+``assisted`` > 0, e.g. C/GMRES's Ipopt initialisation or re-solve, a fallback QP
+solver) is counted in ``assisted_steps``; ``assisted_time_share`` is the share
+of the run's solve time spent in those helpers (extra ``assisted_time``).
 
 Per run: closed-loop cost (the realised cost ``Σ_k Δt L(x̂_k, u_k)`` of the
 controller's states and the inputs applied, comparable across backends), robot
@@ -12,12 +31,16 @@ travel distance, solve-time p50/p95/max, deadline misses, failures.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
+from mpcbench.ocp import ChanceConstraint
 from mpcbench.problem import MetricSpec
+
+#: ``Π p_i − θ`` below this counts as the chance constraint acting
+ACTIVE_MARGIN = 0.05
 
 
 def output_columns(spec: MetricSpec, trace: pd.DataFrame) -> list[str]:
@@ -36,18 +59,72 @@ def true_columns(names: Sequence[str], trace: pd.DataFrame) -> list[str]:
     return cols
 
 
-def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, ...],
-                sampling_time: float) -> dict[str, float]:
-    """Summary of one run: per-output violation % and MAE, travel, timing, failures."""
-    out: dict[str, float] = {}
-    values = trace[output_columns(spec, trace)].to_numpy()
-    viol = 100.0 * np.mean(values > spec.upper[None, :], axis=0)
+def limit_metrics(spec: MetricSpec, values: np.ndarray) -> dict[str, float]:
+    """Violation share, exceedance and MAE per output, and the joint shares."""
+    above = values > spec.upper[None, :]
+    viol = 100.0 * np.mean(above, axis=0)
+    depth = np.mean(np.maximum(values - spec.upper[None, :], 0.0), axis=0)
     mae = np.mean(np.abs(values - spec.reference[None, :]), axis=0)
-    for name, v, m in zip(spec.names, viol, mae, strict=True):
+    out: dict[str, float] = {}
+    for name, v, e, m in zip(spec.names, viol, depth, mae, strict=True):
         out[f"violation_pct_{name}"] = float(v)
+        out[f"exceedance_{name}"] = float(e)
         out[f"mae_{name}"] = float(m)
     out["violation_pct_mean"] = float(np.mean(viol))
+    out["violation_pct_max"] = float(np.max(viol))
+    out["exceedance_mean"] = float(np.mean(depth))
     out["mae_mean"] = float(np.mean(mae))
+    joint = np.any(above, axis=1)
+    out["joint_violation_pct"] = float(100.0 * np.mean(joint))
+    out["joint_satisfaction"] = float(1.0 - np.mean(joint))
+    return out
+
+
+def chance_metrics(chance: ChanceConstraint, names: Sequence[str], trace: pd.DataFrame,
+                   state_names: Sequence[str], state_groups: Mapping[str, Sequence[int]]
+                   ) -> dict[str, float]:
+    """Predicted violation per output and the joint margin ``Π p_i − θ``, (4.29)–(4.30).
+
+    ``p_i`` comes from the controller's state at each step (the mean and variance
+    groups the chance constraint names), i.e. the first stage of the applied plan.
+    """
+    means = trace[[f"state_{state_names[i]}" for i in state_groups[chance.mean_group]]]
+    variances = trace[[f"state_{state_names[i]}"
+                       for i in state_groups[chance.variance_group]]]
+    p = chance.probabilities(means.to_numpy(), variances.to_numpy())
+    out = {f"predicted_violation_pct_{name}": float(100.0 * np.mean(1.0 - p[:, i]))
+           for i, name in enumerate(names)}
+    out["predicted_violation_pct_mean"] = float(100.0 * np.mean(1.0 - p))
+    margin = np.prod(p, axis=1) - chance.theta
+    out["chance_margin_p50"] = float(np.median(margin))
+    out["chance_active_share"] = float(np.mean(margin < ACTIVE_MARGIN))
+    return out
+
+
+def assisted_metrics(trace: pd.DataFrame) -> dict[str, float]:
+    """Steps whose plan another solver made, and the share of solve time they took."""
+    if "extra_assisted" not in trace:
+        return {"assisted_steps": 0, "assisted_time_share": 0.0}
+    helped = trace["extra_assisted"].fillna(0.0).to_numpy() > 0
+    spent = trace.get("extra_assisted_time", pd.Series(0.0, index=trace.index))
+    total = float(trace["solve_time"].sum())
+    share = float(spent.fillna(0.0).sum()) / total if total > 0 else 0.0
+    return {"assisted_steps": int(np.sum(helped)), "assisted_time_share": min(share, 1.0)}
+
+
+def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, ...],
+                sampling_time: float, chance: ChanceConstraint | None = None,
+                state_groups: Mapping[str, Sequence[int]] | None = None) -> dict[str, float]:
+    """Summary of one run: the limit, chance, tracking, travel, timing and failure measures.
+
+    With ``chance`` (the OCP's :class:`~mpcbench.ocp.ChanceConstraint`) and the
+    OCP's ``state_groups``, the predicted violation and the chance margin too.
+    """
+    values = trace[output_columns(spec, trace)].to_numpy()
+    out: dict[str, float] = limit_metrics(spec, values)
+    if chance is not None and state_groups is not None:
+        out.update(chance_metrics(chance, spec.names, trace, state_names, state_groups))
+    out.update(assisted_metrics(trace))
     travel = 0.0
     for group in spec.travel_groups:
         cols = [f"state_{state_names[i]}" for i in group]

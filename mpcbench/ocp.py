@@ -15,6 +15,7 @@ from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
+from scipy import special
 
 from mpcbench.errors import FormulationError
 
@@ -46,6 +47,20 @@ class ChanceConstraint:
         if not self.variance_floor >= 0.0:
             raise FormulationError("chance constraint: variance_floor must be >= 0")
         object.__setattr__(self, "upper", upper)
+
+    def probabilities(self, means: np.ndarray, variances: np.ndarray) -> np.ndarray:
+        """``p_i = Φ((upper_i − µ_i) / σ_i)`` of (4.29), row by row, as the barrier sees it.
+
+        ``means`` and ``variances`` have one column per output; the variance is
+        floored smoothly at ``variance_floor`` as in the stage cost:
+        ``(v + f + sqrt((v − f)² + f²)) / 2``.
+        """
+        v, f = np.asarray(variances, dtype=float), self.variance_floor
+        sigma2 = 0.5 * (v + f + np.sqrt((v - f) ** 2 + f**2))
+        gap = np.asarray(self.upper)[None, :] - np.asarray(means, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(sigma2 > 0, gap / np.sqrt(sigma2), np.sign(gap) * np.inf)
+        return special.ndtr(z)
 
 
 @dataclass(frozen=True)

@@ -108,7 +108,8 @@ def execute_run(run: RunSpec, store_root: str,
                             run_time_limit=run.run_time_limit)
     wall = time.perf_counter() - t0
     metrics = run_metrics(problem.metrics, trace, problem.ocp.state_names,
-                          problem.sampling_time)
+                          problem.sampling_time, chance=problem.ocp.chance_constraint,
+                          state_groups=problem.ocp.state_groups)
     metrics["wall_time"] = wall
     metrics["truncated"] = bool(trace.attrs.get("truncated", False))
     meta = {"config": run.config, "metrics": metrics, "provenance": provenance(),

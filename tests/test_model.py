@@ -28,14 +28,19 @@ def test_euler_keeps_predicted_variances_above_v_min(scenario):
         assert np.all(v > v_min)
 
 
-def test_no_robot_scenario_holds_the_variance_at_its_floor():
-    form = CanalFormulation("1d")
+@pytest.mark.parametrize("regime", ["calm", "binding"])
+def test_no_robot_scenario_holds_the_variance_at_its_equilibrium(regime):
+    """With P ≡ 1, (4.12) settles where σ²_w = |B_σ²| ssgn(v, v_min): closed form."""
+    form = CanalFormulation("1d", {"regime": regime})
+    s = form.settings
     model = form.model("none")
     step = model.numeric()["variance_step"]
     v = np.full(model.n_p, 0.2)
     for _ in range(500):
         v = np.asarray(step(v, np.zeros(0))).reshape(-1)
-    assert np.all(v < form.settings.v_min + 0.01)
+    r = s.disturbance_variance / abs(s.b_sigma)
+    equilibrium = s.v_min + r * np.sqrt(s.eps) / np.sqrt(1 - r**2)
+    np.testing.assert_allclose(v, equilibrium, rtol=1e-9)
 
 
 def test_sensing_only_robots_do_not_scale_the_gates():

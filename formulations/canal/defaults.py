@@ -20,10 +20,44 @@ Numerical choices are explained where they are made:
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from mpcbench.errors import ConfigError
+from mpcbench.settings import with_strict_overrides
+
+BINDING_MEAN = -5e-3
+BINDING_VARIANCE = 1e-2
+
+
+@dataclass(frozen=True)
+class Regime:
+    """A named set of disturbance values: how hard the weather pushes the levels (4.1).
+
+    ``disturbance_mean`` is the net withdrawal per pool (level units per s, the
+    mean of ``w`` in (4.1)), ``disturbance_variance`` the Wiener increment variance
+    rate ``σ²_w`` (level² per s) of (4.1) and (4.12). A network file's per-pool
+    ``disturbance_scale`` / ``disturbance_variance_scale`` multiply them.
+    """
+
+    name: str
+    disturbance_mean: float
+    disturbance_variance: float
+    description: str
+
+
+#: the documented regimes; ``settings = { regime = "calm" }`` selects one
+REGIMES: dict[str, Regime] = {r.name: r for r in (
+    Regime("calm", -1e-3, 1e-3,
+           "mild withdrawal and noise: the chance constraint never binds (joint "
+           "probability above 0.99 throughout), every competent backend scores 0 % "
+           "violations; useful to compare tracking and timing alone"),
+    Regime("binding", BINDING_MEAN, BINDING_VARIANCE,
+           "withdrawal and noise strong enough that the chance constraint (4.29)-(4.31) "
+           "binds on a large share of steps and levels do cross their limits now and "
+           "then, so violation measures separate backends"),
+)}
+DEFAULT_REGIME = "binding"
 
 
 @dataclass(frozen=True)
@@ -36,6 +70,13 @@ class CanalSettings:
     r_r: float = 0.1  # thesis: robot velocity (quartic) weight
     r_p: float = 0.1  # thesis: gate flow weight
     gamma: float = 0.1  # thesis: barrier weight
+    # --- disturbance (4.1): a named regime, each value overridable
+    #: which entry of REGIMES set the disturbance values below
+    regime: str = DEFAULT_REGIME
+    #: mean of w per pool, level units per s (negative: net withdrawal)
+    disturbance_mean: float = REGIMES[DEFAULT_REGIME].disturbance_mean
+    #: variance rate σ²_w of w per pool, level² per s
+    disturbance_variance: float = REGIMES[DEFAULT_REGIME].disturbance_variance
     # --- variance model (4.12)-(4.20)
     b_sigma: float = -0.1  # thesis: B_σ² = −0.1 I
     eps: float = 0.04  # ε of the smooth sign (4.14)
@@ -65,10 +106,17 @@ class CanalSettings:
 
     def __post_init__(self) -> None:
         positive = ("eps", "v_min", "R", "L", "T_obs", "robot_speed", "dt", "barrier_delta",
-                    "variance_floor", "potential_saturation", "duration")
+                    "variance_floor", "potential_saturation", "duration", "variance0")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"canal setting {name!r} must be > 0, got {getattr(self, name)}")
+        for name in ("q_l", "q_v", "r_r", "r_p", "gamma", "disturbance_variance"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"canal setting {name!r} must be >= 0, got "
+                                  f"{getattr(self, name)}")
+        if not self.b_sigma < 0:
+            raise ConfigError(f"canal setting 'b_sigma' must be < 0 (a visit lowers the "
+                              f"variance), got {self.b_sigma}")
         if not 0 < self.theta < 1:
             raise ConfigError(f"canal setting 'theta' must be in (0, 1), got {self.theta}")
         if not (isinstance(self.N, int) and self.N >= 1):
@@ -78,20 +126,28 @@ class CanalSettings:
                               f"got {self.chance_form!r}")
         if self.alpha <= 0 or self.alpha >= 1:
             raise ConfigError(f"canal setting 'alpha' must be in (0, 1), got {self.alpha}")
+        if self.regime not in REGIMES:
+            raise ConfigError(f"canal setting 'regime' must be one of {', '.join(REGIMES)}, "
+                              f"got {self.regime!r}")
 
     def with_overrides(self, overrides: dict[str, Any] | None) -> CanalSettings:
-        """A copy with ``overrides`` applied; unknown keys are a :class:`ConfigError`."""
+        """A copy with ``overrides`` applied, strictly typed; unknown keys are a ConfigError.
+
+        A ``regime`` sets the disturbance values first; ``disturbance_mean`` and
+        ``disturbance_variance`` given beside it override the regime's.
+        """
         if not overrides:
             return self
-        known = {f.name: f.type for f in fields(self)}
-        unknown = sorted(set(overrides) - set(known))
-        if unknown:
-            raise ConfigError(
-                f"unknown canal setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        cast = {k: (int(v) if k == "N" else str(v) if k == "chance_form" else float(v))
-                for k, v in overrides.items()}
-        return replace(self, **cast)
+        base = self
+        if isinstance(overrides, dict) and "regime" in overrides:
+            name = overrides["regime"]
+            if not isinstance(name, str) or name not in REGIMES:
+                raise ConfigError(f"canal setting 'regime' must be one of "
+                                  f"{', '.join(REGIMES)}, got {name!r}")
+            r = REGIMES[name]
+            base = replace(self, regime=name, disturbance_mean=r.disturbance_mean,
+                           disturbance_variance=r.disturbance_variance)
+        return with_strict_overrides(base, overrides, "canal")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,7 +161,7 @@ POOL_DEFAULTS: dict[str, float] = {
     "reference": 10.0,  # thesis: x_ref
     "max": 11.0,  # thesis: x_max
     "level0": 10.0,  # initial true level
-    "disturbance_mean": -1e-3,  # net withdrawal/evaporation, level units per s
-    "disturbance_variance": 1e-3,  # level² per s (Wiener increment variance rate)
+    "disturbance_scale": 1.0,  # multiplies the regime's disturbance mean in this pool
+    "disturbance_variance_scale": 1.0,  # multiplies the regime's variance rate
 }
 GATE_DEFAULTS: dict[str, float] = {"flow_min": 0.0, "flow_max": 0.05}

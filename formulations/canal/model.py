@@ -107,8 +107,8 @@ class CanalModel:
                          s.potential_saturation) if n_r else 1.0
             for m in meas
         ]))
-        self.mu_w = network.pool_array("disturbance_mean")
-        self.sigma2_w = network.pool_array("disturbance_variance")
+        self.mu_w, self.sigma2_w = network.disturbances(s.disturbance_mean,
+                                                        s.disturbance_variance)
         B = ca.DM(network.B)
         flows = self.rho_a * self.up
         xm_dot = ca.mtimes(ca.DM(network.A), self.xm) + ca.mtimes(B, flows) + self.mu_w

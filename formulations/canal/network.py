@@ -10,8 +10,11 @@ A network file (TOML) lists pools and gates::
     [[pools]]
     name = "P1"
     position = [-10.0, 0.0]
-    # optional: area, reference, max, level0, disturbance_mean, disturbance_variance,
-    #           measurement = [x, y]   (default: the pool's position)
+    # optional: area, reference, max, level0, measurement = [x, y] (default: the
+    #   pool's position), disturbance_scale and disturbance_variance_scale (multiply
+    #   the settings' regime values, default 1) or disturbance_mean and
+    #   disturbance_variance (this pool's own values, level units per s and level²
+    #   per s, replacing the settings')
 
     [[gates]]
     name = "inflow"
@@ -63,8 +66,14 @@ class PoolSpec(BaseModel):
     reference: float = POOL_DEFAULTS["reference"]
     max: float = POOL_DEFAULTS["max"]
     level0: float = POOL_DEFAULTS["level0"]
-    disturbance_mean: float = POOL_DEFAULTS["disturbance_mean"]
-    disturbance_variance: float = Field(POOL_DEFAULTS["disturbance_variance"], ge=0)
+    #: multiplies the settings' (the regime's) disturbance mean in this pool
+    disturbance_scale: float = Field(POOL_DEFAULTS["disturbance_scale"], ge=0)
+    #: multiplies the settings' disturbance variance rate in this pool
+    disturbance_variance_scale: float = Field(POOL_DEFAULTS["disturbance_variance_scale"], ge=0)
+    #: this pool's own disturbance mean (level units per s), replacing the settings'
+    disturbance_mean: float | None = None
+    #: this pool's own variance rate (level² per s), replacing the settings'
+    disturbance_variance: float | None = Field(None, ge=0)
     measurement: Point | None = None
 
     @model_validator(mode="after")
@@ -221,6 +230,18 @@ class Network:
 
     def pool_array(self, field: str) -> np.ndarray:
         return np.array([getattr(p, field) for p in self.spec.pools], dtype=float)
+
+    def disturbances(self, mean: float, variance: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per-pool mean and variance rate of ``w`` in (4.1) for the settings' values.
+
+        A pool's own ``disturbance_mean`` / ``disturbance_variance`` win; otherwise
+        the settings' value times the pool's scale.
+        """
+        mu = [p.disturbance_mean if p.disturbance_mean is not None
+              else mean * p.disturbance_scale for p in self.spec.pools]
+        var = [p.disturbance_variance if p.disturbance_variance is not None
+               else variance * p.disturbance_variance_scale for p in self.spec.pools]
+        return np.array(mu, dtype=float), np.array(var, dtype=float)
 
     @cached_property
     def positions(self) -> np.ndarray:

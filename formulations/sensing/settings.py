@@ -10,10 +10,11 @@ constants are the canal's, for the same numerical reasons (see
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
 from mpcbench.errors import ConfigError
+from mpcbench.settings import with_strict_overrides
 
 S = TypeVar("S", bound="SensingSettings")
 
@@ -72,26 +73,8 @@ class SensingSettings:
             raise ConfigError(f"{family} setting 'alpha' must be in (0, 1), got {self.alpha}")
 
     def with_overrides(self: S, overrides: dict[str, Any] | None) -> S:
-        """A copy with ``overrides`` applied; unknown keys are a :class:`ConfigError`."""
-        if not overrides:
-            return self
-        known = {f.name for f in fields(self)}
-        unknown = sorted(set(overrides) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown {type(self).__name__} setting(s) {', '.join(unknown)}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        cast = {}
-        for key, value in overrides.items():
-            current = getattr(self, key)
-            try:
-                cast[key] = int(value) if isinstance(current, int) else float(value)
-            except (TypeError, ValueError) as exc:
-                raise ConfigError(
-                    f"{type(self).__name__} setting {key!r} must be a number, got {value!r}"
-                ) from exc
-        return replace(self, **cast)
+        """A copy with ``overrides`` applied, strictly typed (:mod:`mpcbench.settings`)."""
+        return with_strict_overrides(self, overrides, type(self).__name__)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -66,7 +66,8 @@ Options
     to its bound); ``>= 1`` switches the rule off.
 ``reinit_tol`` (1e-3)
     Corrector: re-solve by Ipopt when the corrected ``‖F‖`` stays above it;
-    ``None`` never (needs ``init = "ipopt"``).
+    ``"never"`` (or ``None``) never: C/GMRES as the thesis ran it, Ipopt only for
+    the initialisation (needs ``init = "ipopt"`` to re-solve at all).
 ``alpha`` (0)
     Growth rate of the horizon; 0 keeps it fixed.
 ``init`` ("ipopt"), ``init_tol`` (1e-6), ``init_iter`` (50)
@@ -86,7 +87,8 @@ Options
 Extras per call: ``F_norm``, ``F_norm_before`` (corrector), ``Fu_norm``,
 ``gmres_residual``, ``update_time`` (mean time of one compiled update),
 ``updates``, ``step``, ``reinit``/``reinit_time``/``F_norm_newton`` when Ipopt
-re-solved, ``init_time``/``init_iterations`` on initialisation.
+re-solved, ``init_time``/``init_iterations`` on initialisation, ``assisted`` and
+``assisted_time`` when Ipopt made the plan (initialisation or re-solve).
 """
 
 from __future__ import annotations
@@ -162,6 +164,8 @@ class CgmresOptions:
                     vals[key] = str(val)
                 elif key in ("shift", "boundary_inputs"):
                     vals[key] = bool(val)
+                elif key == "reinit_tol" and val == "never":
+                    vals[key] = None
                 elif key == "compiled":
                     vals[key] = None if val is None else bool(val)
                 else:
@@ -403,6 +407,7 @@ class CgmresSolver:
             extras["F_norm"] = out["F_norm"]
         extras.update(update_time=t_upd / n_upd, updates=float(n_upd),
                       Fu_norm=float(out["Fu_norm"]), gmres_residual=float(out["res"]))
+        extras.update(self._assistance(extras))
         F_norm = extras["F_norm"]
         finite = all(np.all(np.isfinite(out[key])) for key in ("U", "X", "Lam", "Xb"))
         if not (np.isfinite(F_norm) and F_norm <= self.opts.f_max and finite):
@@ -421,6 +426,20 @@ class CgmresSolver:
                          "dummy_multiplier": Ub[self.nu + self.nd :].T.copy()},
             extras=extras,
         )
+
+    def _assistance(self, extras: dict[str, float]) -> dict[str, float]:
+        """``assisted``/``assisted_time``: Ipopt made or re-made this step's plan.
+
+        The Ipopt initialisation (``init = "ipopt"``) and the re-solves when the
+        corrector stalls are another solver's work; the metrics count them apart
+        (:func:`mpcbench.metrics.assisted_metrics`).
+        """
+        spent = extras.get("reinit_time", 0.0)
+        if self.opts.init == "ipopt":
+            spent += extras.get("init_time", 0.0)
+        helped = extras.get("reinit", 0.0) > 0 or (self.opts.init == "ipopt"
+                                                   and "init_time" in extras)
+        return {"assisted": 1.0, "assisted_time": spent} if helped else {}
 
     def _reinit(self, out: dict[str, Any], plan: dict[str, Any], x0: np.ndarray,
                 p: np.ndarray, extras: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -469,7 +469,8 @@ class FallbackQpBackend:
 
     ``prepare`` (SQP-RTI's preparation phase) goes to the first backend only; the
     second sees a QP only when the first returned an unusable status, and then
-    solves it from scratch. ``info["fallback"]`` is 1.0 when it did.
+    solves it from scratch. ``info["fallback"]`` is 1.0 when it did, and
+    ``info["fallback_time"]`` the second backend's own build and solve time.
     """
 
     def __init__(self, primary: Any, secondary: Any):
@@ -497,10 +498,11 @@ class FallbackQpBackend:
         if first.status.usable:
             return first
         second = self.secondary.solve(qp, d0, lam_g0, lam_w0)
+        own_time = second.t_build + second.t_solve
         second.t_build += first.t_build
         second.t_solve += first.t_solve
         second.iterations += first.iterations
-        second.info = {**second.info, "fallback": 1.0}
+        second.info = {**second.info, "fallback": 1.0, "fallback_time": own_time}
         if not second.status.usable:
             second.message = f"{first.message}; then {second.message}"[:200]
         return second

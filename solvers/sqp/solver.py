@@ -512,6 +512,8 @@ class SqpRtiSolver(SqpSolver):
         timers["t_qp_solve"] += res.t_solve
         extras = {"qp_iterations": float(res.iterations), "t_preparation": tc - ta,
                   "t_feedback": td - tc, "qp_fallbacks": res.info.get("fallback", 0.0)}
+        if extras["qp_fallbacks"]:  # the fallback QP solver made this step's plan
+            extras.update(assisted=1.0, assisted_time=res.info.get("fallback_time", 0.0))
         if not res.status.usable:
             extras["message"] = f"QP {res.status.value}: {res.message}"  # type: ignore
             return self._solution(w, lam_g, lam_w, QP_STATUS[res.status], 1, t0, timers,
