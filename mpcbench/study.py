@@ -25,13 +25,22 @@ options, seeds, duration and where results go::
     options = { tol = 1e-6 }
     solve_time_limit = 0.5          # this backend's own per-solve limit (optional)
 
+    [sweep]                         # optional: one run set per value of a setting
+    theta = [0.5, 0.8, 0.95]        # merged into formulation_options.settings
+
+A ``sweep`` maps formulation-settings names to non-empty lists of distinct finite
+numbers or strings; with several names the runs cover every combination (their
+product). A swept name must not also be set in ``formulation_options.settings``.
+
 Every field is checked; a bad one is reported with its name and what is allowed.
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
+import math
 import re
 import sys
 from dataclasses import dataclass
@@ -39,7 +48,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from mpcbench.errors import ConfigError, validation_message
 
@@ -94,6 +110,29 @@ class StudySpec(BaseModel):
     executor: Literal["serial", "process", "dask"] = "process"
     workers: int | None = Field(None, ge=1)
     address: str | None = None
+    sweep: dict[str, list[Any]] = Field(default_factory=dict)
+
+    @field_validator("sweep")
+    @classmethod
+    def _sweep(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for name, values in v.items():
+            _check_sweep_values(name, values)
+        return v
+
+    @model_validator(mode="after")
+    def _sweep_not_also_set(self) -> StudySpec:
+        settings = self.formulation_options.get("settings") or {}
+        both = sorted(set(self.sweep) & set(settings))
+        if both:
+            raise ValueError(f"sweep.{both[0]} is also set in formulation_options.settings; "
+                             "set it in one place")
+        return self
+
+    def sweep_points(self) -> list[dict[str, Any]]:
+        """Every combination of the swept settings (``[{}]`` without a sweep)."""
+        names = list(self.sweep)
+        return [dict(zip(names, combo, strict=True))
+                for combo in itertools.product(*(self.sweep[n] for n in names))]
 
     @field_validator("seeds")
     @classmethod
@@ -107,6 +146,26 @@ class StudySpec(BaseModel):
     @property
     def seed_list(self) -> list[int]:
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+
+
+def _check_sweep_values(name: str, values: list[Any]) -> None:
+    """Raise ``ValueError`` unless ``values`` is a non-empty list of distinct finite numbers
+    or strings."""
+    if not values:
+        raise ValueError(f"sweep.{name} must list at least one value")
+    for value in values:
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not (isinstance(value, str) or (number and math.isfinite(value))):
+            raise ValueError(f"sweep.{name}: {value!r} is not a finite number or a string")
+    if len(set(values)) != len(values):
+        raise ValueError(f"sweep.{name} must list distinct values")
+
+
+def _with_settings(options: dict[str, Any], point: dict[str, Any]) -> dict[str, Any]:
+    """Copy of formulation ``options`` with ``point`` merged into its ``settings``."""
+    if not point:
+        return dict(options)
+    return {**options, "settings": {**(options.get("settings") or {}), **point}}
 
 
 @dataclass(frozen=True)
@@ -211,14 +270,14 @@ def builtin_study(name: str = "quick") -> StudySpec:
 
 
 def expand(study: StudySpec) -> list[RunSpec]:
-    """All runs of a study: scenarios × solvers × seeds."""
+    """All runs of a study: sweep points × scenarios × solvers × seeds."""
     runs = []
-    for scenario in study.scenarios:
+    for point, scenario in itertools.product(study.sweep_points(), study.scenarios):
         for solver in study.solvers:
             for seed in study.seed_list:
                 runs.append(RunSpec(
                     formulation=study.formulation,
-                    formulation_options=dict(study.formulation_options),
+                    formulation_options=_with_settings(study.formulation_options, point),
                     scenario=scenario,
                     solver=solver.name,
                     solver_label=solver.display,

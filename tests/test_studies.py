@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -16,10 +17,16 @@ STUDIES = sorted((Path(__file__).resolve().parents[1] / "studies").glob("*.toml"
 def test_shipped_study_is_valid(path):
     study = load_study(path)
     runs = expand(study)
-    assert len(runs) == len(study.scenarios) * len(study.solvers) * len(study.seed_list)
-    form = registry.formulation(study.formulation, **study.formulation_options)
-    for scenario in study.scenarios:
-        assert scenario in form.scenarios()
+    points = study.sweep_points()
+    assert len(runs) == len(points) * len(study.scenarios) * len(study.solvers) * len(
+        study.seed_list)
+    distinct = {json.dumps(r.formulation_options, sort_keys=True): r.formulation_options
+                for r in runs}
+    assert len(distinct) == len(points)
+    for options in distinct.values():  # every swept value is a valid setting
+        form = registry.formulation(study.formulation, **options)
+        for scenario in study.scenarios:
+            assert scenario in form.scenarios()
     for solver in study.solvers:
         assert registry.solver(solver.name).name == solver.name
 
@@ -40,3 +47,11 @@ def test_studies_quick_is_the_builtin_default():
     root = Path(__file__).resolve().parents[1]
     assert (root / "studies" / "quick.toml").read_text() == (
         root / "mpcbench" / "data" / "quick.toml").read_text()
+
+
+def test_calibration_study_sweeps_theta_for_the_chance_constraint_backends():
+    study = load_study(STUDIES[0].parent / "calibration.toml")
+    assert study.sweep == {"theta": [0.5, 0.7, 0.8, 0.9, 0.95, 0.99]}
+    thetas = {r.formulation_options["settings"]["theta"] for r in expand(study)}
+    assert thetas == {0.5, 0.7, 0.8, 0.9, 0.95, 0.99}
+    assert study.scenarios == ["1S", "2SA"] and len(study.seed_list) >= 5
