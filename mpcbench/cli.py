@@ -151,7 +151,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     root = Path(args.results)
     if not (root / "runs").is_dir():
         raise MpcbenchError(f"{root} is not a results folder (no runs/ inside)")
-    text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed)
+    text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed,
+                        reference=args.reference)
     print(text)
     return 0
 
@@ -212,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-figures", action="store_true")
     rep.add_argument("--allow-mixed", action="store_true",
                      help="merge runs made with different configurations or versions")
+    rep.add_argument("--reference", metavar="SOLVER_LABEL",
+                     help="backend the paired differences subtract "
+                     "(default: casadi:ipopt when present, else the first)")
     rep.set_defaults(func=_cmd_report)
     return parser
 

@@ -11,8 +11,23 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mpcbench.calibration import calibration_table, with_settings  # noqa: E402
 from mpcbench.metrics import true_columns  # noqa: E402
 from mpcbench.results import ResultsStore  # noqa: E402
+
+
+def _save(fig, out: Path) -> Path:
+    """Lay out, write (90 dpi) and close ``fig``; returns ``out``."""
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def _file_name(kind: str, cfg: dict, seed: bool = True) -> str:
+    """``<kind>_<scenario>_<solver>[_seed<n>].png`` of a run's configuration."""
+    tail = f"_seed{cfg['seed']}" if seed else ""
+    return f"{kind}_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}{tail}.png"
 
 
 def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
@@ -80,12 +95,7 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     cfg = meta["config"]
     fig.suptitle(f"{cfg['formulation']} {cfg['formulation_options'].get('network', '')} "
                  f"{cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
-    fig.tight_layout()
-    out = out_dir / f"run_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}_" \
-                    f"seed{cfg['seed']}.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out_dir / _file_name("run", cfg))
 
 
 def _state_columns(meta: dict, group: str) -> list[str]:
@@ -132,11 +142,7 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
     cfg = meta["config"]
     fig.suptitle(f"{len(run_ids)} runs: {cfg['formulation_options'].get('network', '')} "
                  f"{cfg['scenario']} — {cfg['solver_label']} (reference green, limit red)")
-    fig.tight_layout()
-    out = out_dir / f"envelope_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out_dir / _file_name("envelope", cfg, seed=False))
 
 
 def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path | None:
@@ -170,12 +176,7 @@ def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path 
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, fontsize=7)
     cfg = meta["config"]
     ax.set_title(f"robot paths: {cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
-    fig.tight_layout()
-    out = out_dir / f"paths_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}_" \
-                    f"seed{cfg['seed']}.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out_dir / _file_name("paths", cfg))
 
 
 def solve_time_figure(summary_traces: dict[str, np.ndarray], out_dir: Path) -> Path:
@@ -186,11 +187,7 @@ def solve_time_figure(summary_traces: dict[str, np.ndarray], out_dir: Path) -> P
     ax.boxplot(data, orientation="horizontal", tick_labels=labels, flierprops={"ms": 2})
     ax.set_xscale("log")
     ax.set_xlabel("solve time per step [ms]")
-    fig.tight_layout()
-    out = out_dir / "solve_times.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out_dir / "solve_times.png")
 
 
 def performance_profile_figure(df, out_dir: Path, time_limit: float) -> Path:
@@ -216,8 +213,57 @@ def performance_profile_figure(df, out_dir: Path, time_limit: float) -> Path:
     axes[0].set_ylabel("share of instances solved")
     axes[-1].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"performance profile (failures and > {time_limit:g} s never count)")
-    fig.tight_layout()
-    out = out_dir / "performance_profile.png"
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return _save(fig, out_dir / "performance_profile.png")
+
+
+def calibration_figure(summary, out_dir: Path) -> Path | None:
+    """Promised θ against delivered joint satisfaction, one panel per backend.
+
+    Each point is the mean over seeds of the runs' ``joint_satisfaction`` with its 95%
+    bootstrap interval as error bar, one marker per scenario; the diagonal is a
+    controller that delivers exactly what it promises. θ is read as in
+    :mod:`mpcbench.calibration` (a ``theta`` column if ``summary`` has one). ``None``
+    when fewer than two θ have a measured satisfaction.
+    """
+    if "joint_satisfaction" not in summary:
+        return None
+    if "theta" not in summary:
+        summary = with_settings(summary, names=("theta",))
+    table = calibration_table(summary)
+    if table["theta"].nunique() < 2:
+        return None
+    solvers = list(dict.fromkeys(table["solver"]))
+    scenarios = list(dict.fromkeys(table["scenario"]))
+    ncols = min(len(solvers), 3)
+    nrows = -(-len(solvers) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 3.4 * nrows), sharex=True,
+                             sharey=True, squeeze=False)
+    lo_theta, hi_theta = table["theta"].min(), table["theta"].max()
+    span = hi_theta - lo_theta
+    bottom = min(lo_theta, table["low"].min()) - 0.05 * span
+    markers = "osD^vP*X"
+    for ax, solver in zip(axes.flat, solvers, strict=False):
+        ax.plot([bottom, 1.0], [bottom, 1.0], color="grey", ls="--", lw=0.8,
+                label="delivered = promised")
+        for j, scenario in enumerate(scenarios):
+            g = table[(table["solver"] == solver) & (table["scenario"] == scenario)]
+            if g.empty:
+                continue
+            shift = 0.01 * span * (j - (len(scenarios) - 1) / 2)  # keep error bars apart
+            ax.errorbar(g["theta"] + shift, g["delivered"],
+                        yerr=[g["delivered"] - g["low"], g["high"] - g["delivered"]],
+                        marker=markers[j % len(markers)], ms=4, lw=0.8, capsize=2,
+                        label=scenario)
+        ax.set_title(solver, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(solvers):]:
+        ax.set_visible(False)
+    for col in range(ncols):  # the lowest visible panel of each column gets the x axis
+        ax = axes[(len(solvers) - 1 - col) // ncols, col]
+        ax.set_xlabel("promised θ")
+        ax.tick_params(labelbottom=True)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("delivered joint satisfaction")
+    axes.flat[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Calibration of the chance constraint (mean over seeds, 95% interval)")
+    return _save(fig, out_dir / "calibration.png")

@@ -12,30 +12,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mpcbench.calibration import thetas, with_settings
 from mpcbench.errors import ConfigError
+from mpcbench.markdown import markdown_table as _markdown
+from mpcbench.measures import pool_columns, with_derived
+from mpcbench.paired import choose_reference, solver_labels
 from mpcbench.results import ResultsStore
-from mpcbench.stats import mean_ci
+from mpcbench.sections import (
+    calibration_section,
+    chance_section,
+    measure_table,
+    paired_section,
+    ranking_section,
+    regime_and_theta,
+)
 from mpcbench.thesis import PUBLISHED
-
-
-def _fmt(v: float) -> str:
-    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
-        return str(int(v))
-    if not np.isfinite(v):
-        return "–"
-    if v == 0:
-        return "0"
-    if abs(v) < 1e-3 or abs(v) >= 1e4:
-        return f"{v:.1e}"
-    return f"{v:.3f}"
-
-
-def _markdown(df: pd.DataFrame) -> str:
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    for _, row in df.iterrows():
-        lines.append("| " + " | ".join(v if isinstance(v, str) else _fmt(v) for v in row) + " |")
-    return "\n".join(lines)
 
 
 def _network_of(row: pd.Series) -> str:
@@ -58,13 +49,6 @@ def _scenario_order(block: pd.DataFrame) -> list[str]:
     return [s for s in canonical if s in present] + [s for s in present if s not in canonical]
 
 
-def _with_ci(values: pd.Series) -> str:
-    m, lo, hi = mean_ci(values)
-    if lo == hi:
-        return _fmt(m)
-    return f"{_fmt(m)} ({_fmt(lo)}–{_fmt(hi)})"
-
-
 def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
                order: list[str] | None = None, ci: bool = False) -> pd.DataFrame:
     """Mean over seeds of ``metric`` per output; one row per (solver, scenario).
@@ -72,15 +56,7 @@ def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
     With ``ci`` each cell also shows the 95% bootstrap interval over seeds
     (:mod:`mpcbench.stats`).
     """
-    cols = [f"{metric}_{o}" for o in outputs]
-    grouped = summary.groupby(["solver_label", "scenario"], sort=False)[cols]
-    g = (grouped.agg(_with_ci) if ci else grouped.mean()).reset_index()
-    if order:
-        g["_o"] = g["scenario"].map({s: i for i, s in enumerate(order)})
-        g = g.sort_values(["solver_label", "_o"]).drop(columns="_o")
-    seeds = summary.groupby(["solver_label", "scenario"], sort=False)["seed"].nunique()
-    g.insert(2, "runs", [int(seeds[(a, b)]) for a, b in zip(g["solver_label"], g["scenario"],
-                                                           strict=True)])
+    g = measure_table(summary, [f"{metric}_{o}" for o in outputs], order, ci)
     g.columns = ["solver", "scenario", "runs"] + [str(i + 1) for i in range(len(outputs))]
     return g
 
@@ -96,61 +72,178 @@ def thesis_table(network: str, metric: str, scenarios: list[str]) -> pd.DataFram
     return pd.DataFrame(rows, columns=["scenario"] + [str(i + 1) for i in range(n)])
 
 
+def thesis_comparison(block: pd.DataFrame, network: str, outputs: list[str],
+                      order: list[str]) -> pd.DataFrame | None:
+    """Our violation measures beside the thesis' per scenario and pool (means over seeds).
+
+    Rows per scenario: each backend's mean predicted violation probability (when the
+    runs have it), each backend's share of samples above the limit, the thesis' value.
+    """
+    pub = thesis_table(network, "violation_pct", order)
+    if pub is None or pub.shape[1] - 1 != len(outputs):
+        return None
+    labels = list(dict.fromkeys(block["solver_label"]))
+    measures = [(m, name) for m, name in (("predicted_violation_pct", "predicted"),
+                                          ("violation_pct", "share of samples"))
+                if pool_columns(block, m, outputs)]
+    rows = []
+    for _, thesis_row in pub.iterrows():
+        scenario = thesis_row["scenario"]
+        for m, name in measures:
+            for solver in labels:
+                runs = block[(block["scenario"] == scenario) & (block["solver_label"] == solver)]
+                if not runs.empty:
+                    means = runs[pool_columns(block, m, outputs)].mean().tolist()
+                    rows.append([scenario, solver, name] + means)
+        rows.append([scenario, "thesis (C/GMRES)", "as printed"] + thesis_row.iloc[1:].tolist())
+    cols = ["scenario", "source", "measure"] + [str(i + 1) for i in range(len(outputs))]
+    return pd.DataFrame(rows, columns=cols)
+
+
+#: solver-table columns: name -> (summary column, aggregation over runs); a column the
+#: runs lack (made before it existed) is left out
+SOLVER_COLUMNS: dict[str, tuple[str, object]] = {
+    "runs": ("seed", "nunique"),
+    "success_rate": ("success_rate", "mean"),
+    "failures": ("failures", "sum"),
+    "assisted_steps": ("assisted_steps", "sum"),
+    "assisted_time_share": ("assisted_time_share", "mean"),
+    "solve_ms_p50": ("solve_time_p50", lambda s: 1e3 * s.median()),
+    "solve_ms_p95": ("solve_time_p95", lambda s: 1e3 * s.median()),
+    "solve_ms_max": ("solve_time_max", lambda s: 1e3 * s.max()),
+    "iterations_p50": ("iterations_p50", "median"),
+    "robot_travel": ("robot_travel", "mean"),
+    "closed_loop_cost": ("closed_loop_cost", "mean"),
+    "cost_gap_p50": ("opt_cost_gap_p50", "median"),
+    "cost_gap_max": ("opt_cost_gap_max", "max"),
+    "kkt_p50": ("opt_kkt_p50", "median"),
+    "violation_max": ("opt_violation_max", "max"),
+}
+
+
 def solver_table(summary: pd.DataFrame) -> pd.DataFrame:
-    agg = summary.groupby(["solver_label", "scenario"], sort=False).agg(
-        runs=("seed", "nunique"),
-        success_rate=("success_rate", "mean"),
-        failures=("failures", "sum"),
-        solve_ms_p50=("solve_time_p50", lambda s: 1e3 * s.median()),
-        solve_ms_p95=("solve_time_p95", lambda s: 1e3 * s.median()),
-        solve_ms_max=("solve_time_max", lambda s: 1e3 * s.max()),
-        iterations_p50=("iterations_p50", "median"),
-        robot_travel=("robot_travel", "mean"),
-        closed_loop_cost=("closed_loop_cost", "mean"),
-    ).reset_index()
-    if "opt_cost_gap_p50" in summary:
-        opt = summary.groupby(["solver_label", "scenario"], sort=False).agg(
-            cost_gap_p50=("opt_cost_gap_p50", "median"),
-            cost_gap_max=("opt_cost_gap_max", "max"),
-            kkt_p50=("opt_kkt_p50", "median"),
-            violation_max=("opt_violation_max", "max"),
-        ).reset_index(drop=True)
-        agg = pd.concat([agg, opt], axis=1)
+    """Reliability, timing, cost and assistance per (solver, scenario).
+
+    ``assisted_steps`` (summed over runs) counts the steps whose plan came from another
+    solver; ``assisted_time_share`` (mean over runs) is their share of the solve time.
+    """
+    spec = {k: v for k, v in SOLVER_COLUMNS.items() if v[0] in summary.columns}
+    agg = summary.groupby(["solver_label", "scenario"], sort=False).agg(**spec).reset_index()
     return agg.rename(columns={"solver_label": "solver"})
 
 
-def tables_markdown(store: ResultsStore) -> str:
+#: per-pool tables: metric -> (title, what the measure is); a metric the runs lack is skipped
+POOL_TABLES = {
+    "violation_pct": ("Mean constraint violations [%]",
+                      "Share of samples whose true level is above the limit, in %."),
+    "predicted_violation_pct": (
+        "Mean predicted violation probability [%]",
+        "Mean over samples of 100·(1 − p_i), the probability of exceeding the limit that "
+        "the controller predicts from its own mean and variance (4.29): a continuous "
+        "quantity, not a count."),
+    "exceedance": ("Mean exceedance above the limit",
+                   "Mean over samples of max(0, level − limit), in level units."),
+    "mae": ("Mean MAE", "Mean |true level − reference|."),
+}
+
+def _thesis_note(predicted: bool) -> str:
+    """Which measure each row of the thesis comparison is (``predicted``: the runs have it)."""
+    thesis = ("the thesis' \"Mean constraint violations [%]\" is evidently the mean "
+              "predicted violation probability, a continuous quantity (entries such as "
+              "2e-12 % lie far below one sample in 50 × 2000)")
+    if not predicted:
+        return ("*share of samples* is our % of samples above the limit; " + thesis
+                + ", which these runs do not record (they predate it): the two columns "
+                "measure different things.")
+    return ("*predicted* is our mean predicted violation probability 100·(1 − p_i) (4.29); "
+            "*share of samples* is our % of samples above the limit; " + thesis
+            + ", so compare it with *predicted*.")
+
+
+def _summary(store: ResultsStore) -> tuple[pd.DataFrame, list[str]]:
+    """The store's summary with θ, regime (:mod:`mpcbench.calibration`) and the derived
+    measures (:mod:`mpcbench.measures`), and the output names."""
     summary = store.summary()
     if summary.empty:
+        return summary, []
+    outputs = store.meta(summary["run_id"].iloc[0])["output_names"]
+    return with_derived(with_settings(summary, store), outputs), outputs
+
+
+def _by_theta(block: pd.DataFrame):
+    """``(θ, runs)`` groups of a block in ascending θ (runs of unknown θ form one group)."""
+    return block.groupby("theta", sort=True, dropna=False)
+
+
+def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
+    """The report's tables, per network and θ, with paired comparisons against ``reference``
+    (default: ``casadi:ipopt`` when present, else the first backend; see
+    :func:`mpcbench.paired.choose_reference`)."""
+    summary, outputs = _summary(store)
+    if summary.empty:
         return "No finished runs.\n"
-    first = store.meta(summary["run_id"].iloc[0])
-    outputs = first["output_names"]
+    if reference is not None:
+        choose_reference(solver_labels(summary), reference)  # refuse an unknown name early
     parts = []
-    for network, block in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
-        order = _scenario_order(block)
-        label = PUBLISHED.get(network, ("", None))[0]
-        span = block["duration"].iloc[0]
-        parts.append(f"## Network `{network}` ({span:g} s runs)\n")
-        for metric, title in (("violation_pct", "Mean constraint violations [%]"),
-                              ("mae", "Mean MAE")):
-            parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n")
-            parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
+    for network, netblock in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
+        for _, block in _by_theta(netblock):
+            parts.append(_block_markdown(block, network, outputs, reference))
+        section = calibration_section(netblock)
+        if section:
+            parts.append(f"## Network `{network}`: calibration\n\n" + section)
+    return "\n".join(parts)
+
+
+def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
+                    reference: str | None) -> str:
+    """Tables of the runs of one network and θ."""
+    order = _scenario_order(block)
+    label = PUBLISHED.get(network, ("", None))[0]
+    span = block["duration"].iloc[0]
+    parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)})\n"]
+    for metric, (title, what) in POOL_TABLES.items():
+        if pool_columns(block, metric, outputs) is None:
+            continue
+        parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n\n{what}\n")
+        parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
+        if metric == "violation_pct":
+            both = thesis_comparison(block, network, outputs, order)
+            if both is not None:
+                predicted = "predicted" in set(both["measure"])
+                parts.append(f"Thesis {label} (C/GMRES, 50 runs) beside ours (means over "
+                             f"seeds). Which measure each row is: {_thesis_note(predicted)}\n")
+                parts.append(_markdown(both) + "\n")
+        elif metric == "mae":
             pub = thesis_table(network, metric, order)
             if pub is not None:
                 parts.append(f"Thesis {label} (C/GMRES, 50 runs):\n")
                 parts.append(_markdown(pub) + "\n")
-        parts.append("### Solvers\n")
-        parts.append(_markdown(solver_table(block)) + "\n")
+    labels = solver_labels(block)
+    ref = reference if reference in labels else choose_reference(labels)
+    parts += [s for s in (chance_section(block, order), paired_section(block, ref),
+                          ranking_section(block)) if s]
+    parts.append("### Solvers\n")
+    parts.append(_markdown(solver_table(block)) + "\n")
     return "\n".join(parts)
 
 
 def _figures(store: ResultsStore, fig_dir: Path) -> str:
-    """Render the figures and return the Markdown that shows them."""
+    """Render the figures and return the Markdown that shows them.
+
+    When the runs differ in θ, the per-run figures show one θ (the middle one of those
+    present) and the calibration figure shows them all.
+    """
     from mpcbench import figures
 
     fig_dir.mkdir(exist_ok=True)
-    summary = store.summary()
+    full, _ = _summary(store)
+    summary = full
     lines = ["## Figures\n"]
+    known = thetas(full)
+    if len(known) > 1:
+        shown = known[len(known) // 2]
+        summary = summary[summary["theta"] == shown]
+        lines.append(f"Runs of θ = {shown:g}; the calibration figure below shows every θ.\n")
     times: dict[str, list[np.ndarray]] = {}
     for (_, scenario, solver), grp in summary.groupby(
             [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
@@ -165,7 +258,29 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
                                             for r in ids)
     path = figures.solve_time_figure({k: np.concatenate(v) for k, v in times.items()}, fig_dir)
     lines.append(f"### Solve time per step\n\n![solve times](figures/{path.name})\n")
+    if len(known) > 1:
+        cal = figures.calibration_figure(full, fig_dir)
+        if cal is not None:
+            lines.append(f"### Calibration: promised θ against delivered joint satisfaction"
+                         f"\n\n![calibration](figures/{cal.name})\n")
     return "\n".join(lines)
+
+
+#: formulation settings the runs of one folder may differ in (a study's sweep of θ)
+SWEPT_SETTINGS = ("theta",)
+
+
+def comparable_options(options: dict | None) -> dict | None:
+    """Formulation ``options`` without the :data:`SWEPT_SETTINGS`, for comparing runs.
+
+    :func:`check_consistent` compares these, so runs that differ only in θ (the
+    calibration study) share a folder; the report groups them by θ.
+    """
+    if not isinstance(options, dict) or not isinstance(options.get("settings"), dict):
+        return options
+    settings = {k: v for k, v in options["settings"].items() if k not in SWEPT_SETTINGS}
+    rest = {k: v for k, v in options.items() if k != "settings"}
+    return {**rest, "settings": settings} if settings else rest
 
 
 def check_consistent(store: ResultsStore) -> None:
@@ -181,7 +296,7 @@ def check_consistent(store: ResultsStore) -> None:
         cfg = meta.get("config", {})
         key = cfg.get("formulation", "?") + ":" + json.dumps(
             cfg.get("formulation_options", {}).get("network", ""))
-        ident = {"formulation_options": cfg.get("formulation_options"),
+        ident = {"formulation_options": comparable_options(cfg.get("formulation_options")),
                  "duration": cfg.get("duration"),
                  "reference_every": cfg.get("reference_every", 0),
                  "packages": meta.get("provenance", {}).get("packages")}
@@ -197,12 +312,17 @@ def check_consistent(store: ResultsStore) -> None:
 
 
 def write_report(results_dir: str | Path, figures: bool = True,
-                 allow_mixed: bool = False) -> str:
+                 allow_mixed: bool = False, reference: str | None = None) -> str:
+    """Write ``report.md`` (and figures) into ``results_dir`` and return its text.
+
+    ``reference`` is the backend the paired comparisons subtract (default:
+    ``casadi:ipopt`` when present, else the first backend).
+    """
     store = ResultsStore(results_dir)
     if not allow_mixed:
         check_consistent(store)
     store.write_summary()
-    text = "# mpcbench report\n\n" + tables_markdown(store)
+    text = "# mpcbench report\n\n" + tables_markdown(store, reference)
     if figures and store.run_ids():
         text += "\n" + _figures(store, Path(results_dir) / "figures")
     prov = None

@@ -1,0 +1,189 @@
+"""The report on hand-built results folders: paired differences, rankings, chance measures,
+calibration over θ, and old folders whose runs lack the newer measures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mpcbench.cli import main
+from mpcbench.errors import ConfigError
+from mpcbench.figures import calibration_figure
+from mpcbench.report import check_consistent, comparable_options, tables_markdown, write_report
+from mpcbench.results import ResultsStore
+
+POOLS = [f"P{i}" for i in range(1, 8)]  # as many as the thesis' Table 5.1
+STEPS = 6
+
+
+def _trace(seed: int) -> pd.DataFrame:
+    t = np.arange(STEPS, dtype=float)
+    data = {"time": t, "solve_time": np.full(STEPS, 0.01), "fallback": np.zeros(STEPS, bool),
+            "iterations": np.full(STEPS, 3), "stage_cost": np.ones(STEPS),
+            "state_robot_x": np.sin(t + seed)}
+    for i, name in enumerate(POOLS):
+        data[f"true_level_{name}"] = 10.0 + 0.1 * i + 0.01 * t
+        data[f"state_mean_{name}"] = 10.0 + 0.1 * i
+        data[f"state_var_{name}"] = np.full(STEPS, 0.01)
+    return pd.DataFrame(data)
+
+
+def _metrics(solver_shift: float, seed: int, theta: float, new: bool) -> dict[str, float]:
+    """Hand-chosen per-run measures: cost and violation grow by ``solver_shift``."""
+    out = {"success_rate": 1.0, "failures": 0, "solve_time_p50": 0.01,
+           "solve_time_p95": 0.01, "solve_time_max": 0.02, "iterations_p50": 3.0,
+           "robot_travel": 4.0, "closed_loop_cost": 100.0 + 10 * seed + solver_shift,
+           "mae_mean": 0.5 + 0.1 * seed}
+    for i, name in enumerate(POOLS):
+        out[f"violation_pct_{name}"] = 0.1 * i + 0.05 * seed + solver_shift
+        out[f"mae_{name}"] = 0.5 + 0.1 * seed
+        if new:
+            out[f"predicted_violation_pct_{name}"] = 0.01 * i + 0.002 * seed
+            out[f"exceedance_{name}"] = 0.001 * i
+    if new:
+        out.update(joint_violation_pct=1.0 + seed + solver_shift,
+                   joint_satisfaction=theta + 0.02 * seed - 0.01 * solver_shift,
+                   chance_margin_p50=0.1, chance_active_share=0.3,
+                   assisted_steps=2 if solver_shift else 0,
+                   assisted_time_share=0.25 if solver_shift else 0.0)
+    return out
+
+
+def write_runs(root, thetas=(0.8, 0.95), seeds=(0, 1), new=True, theta_in_options=True,
+               solvers=(("casadi:ipopt", 0.0), ("sqp:osqp", 1.0))) -> ResultsStore:
+    """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed."""
+    store = ResultsStore(root)
+    state_names = ["robot_x"] + [f"mean_{p}" for p in POOLS] + [f"var_{p}" for p in POOLS]
+    for theta in thetas:
+        for label, shift in solvers:
+            for seed in seeds:
+                options = {"network": "1d",
+                           "settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
+                config = {"formulation": "canal", "formulation_options": options,
+                          "scenario": "1S", "solver": label, "solver_label": label,
+                          "solver_options": {}, "seed": seed, "duration": float(STEPS)}
+                meta = {"config": config, "metrics": _metrics(shift, seed, theta, new),
+                        "problem": {"settings": {"N": 8, "theta": theta, "regime": "binding"},
+                                    "dimension": 1},
+                        "state_names": state_names, "input_names": ["robot_x"],
+                        "state_groups": {"robot_position": [0],
+                                         "level_mean": list(range(1, 8)),
+                                         "level_variance": list(range(8, 15))},
+                        "output_names": POOLS, "reference": [10.0] * 7, "upper": [11.0] * 7,
+                        "sampling_time": 1.0, "provenance": {"packages": {"x": "1"}}}
+                rid = f"1S__{label.replace(':', '-')}__seed{seed}__t{theta}"
+                store.write(rid, _trace(seed), meta)
+    return store
+
+
+def test_report_has_the_new_sections_per_theta_and_the_calibration_figure(tmp_path):
+    write_runs(tmp_path)
+    text = write_report(tmp_path)
+    for title in ("Mean constraint violations [%] per pool",
+                  "Mean predicted violation probability [%] per pool",
+                  "Mean exceedance above the limit per pool",
+                  "Chance constraint per scenario", "Paired differences against `casadi:ipopt`",
+                  "Ranking (lower is better)", "Calibration of the chance constraint"):
+        assert title in text, title
+    assert "## Network `1d` (6 s runs, regime `binding`, θ = 0.8)" in text
+    assert "## Network `1d` (6 s runs, regime `binding`, θ = 0.95)" in text
+    # sqp:osqp costs exactly 1 more on every seed: mean 1, significant
+    assert "| 1S | sqp:osqp | 2 | 1.000* | 1.000* |" in text
+    assert "`sqp:osqp` in 1S: worst-pool violation [%] (+1.000)" in text
+    assert "closed-loop cost (+1.000)" in text
+    # the cost ranking: ipopt first, sqp second (significantly worse)
+    assert "| 1S | 1. casadi:ipopt (105.000) | 1. casadi:ipopt (0.625) |" in text
+    assert "| 1S | 2. sqp:osqp (106.000) | 2. sqp:osqp (1.625) |" in text
+    # calibration: per (backend, scenario, θ), satisfaction θ + 0.01 ± and θ − 0.01 + 0.01
+    assert "| casadi:ipopt | 1S | 0.8 | 2 | 0.810 (0.800–0.820) | 0.010 |" in text
+    assert "| sqp:osqp | 1S | 0.95 | 2 | 0.950 (0.940–0.960) |" in text
+    # the thesis comparison names both measures, ours beside theirs
+    assert "| 1S | casadi:ipopt | predicted |" in text and "| 1S | thesis (C/GMRES) |" in text
+    assert "share of samples" in text and "evidently the mean predicted violation" in text
+    # assisted steps: summed over the two seeds; the time share averaged
+    assert "assisted_steps" in text and "| sqp:osqp | 1S | 2 | 1.000 | 0 | 4 | 0.250 |" in text
+    assert (tmp_path / "figures" / "calibration.png").stat().st_size > 0
+    assert "figures/calibration.png" in text
+    assert "Runs of θ = 0.95" in text  # per-run figures show one θ
+
+
+def test_identical_backends_are_declared_indistinguishable(tmp_path):
+    store = write_runs(tmp_path, thetas=(0.8,), solvers=(("casadi:ipopt", 0.0), ("b", 0.0)))
+    text = tables_markdown(store)
+    assert "No difference is significant: at 2 pair(s) of seeds the backends cannot be told " \
+           "apart from `casadi:ipopt`" in text
+    assert "| 1S | 1. b (105.000) | 1. b (0.625) |" in text  # tied: both rank 1
+    assert "| 1S | 1. casadi:ipopt (105.000) | 1. casadi:ipopt (0.625) |" in text
+    assert "Calibration" not in text  # one θ only
+
+
+def test_reference_option_and_unknown_reference(tmp_path, capsys):
+    write_runs(tmp_path, thetas=(0.8,))
+    assert main(["report", str(tmp_path), "--no-figures", "--reference", "sqp:osqp"]) == 0
+    out = capsys.readouterr().out
+    assert "Paired differences against `sqp:osqp`" in out
+    assert "| 1S | casadi:ipopt | 2 | -1.000* |" in out
+    assert main(["report", str(tmp_path), "--no-figures", "--reference", "warp:drive"]) == 2
+    assert "warp:drive" in capsys.readouterr().err
+
+
+def test_one_run_per_backend_gives_n_a(tmp_path):
+    store = write_runs(tmp_path, thetas=(0.8,), seeds=(0,))
+    text = tables_markdown(store)
+    assert "| 1S | sqp:osqp | 1 | n/a | n/a |" in text
+    assert "No difference is significant: at 1 pair(s)" in text
+
+
+def test_old_runs_without_the_new_measures_still_report(tmp_path):
+    write_runs(tmp_path, thetas=(0.8,), new=False, theta_in_options=False)
+    text = write_report(tmp_path)
+    assert "Mean constraint violations [%] per pool" in text and "Mean MAE per pool" in text
+    assert "which these runs do not record" in text
+    for absent in ("Mean predicted violation probability", "exceedance above", "Chance constraint",
+                   "joint violation", "assisted_steps", "Calibration", "| predicted |"):
+        assert absent not in text, absent
+    assert "Paired differences" in text and "worst-pool violation [%]" in text
+    assert "| 1S | sqp:osqp | 2 | 1.000* | 0 | 1.000* |" in text  # worst, MAE, cost
+    assert "| 1S | casadi:ipopt | share of samples |" in text
+    assert not (tmp_path / "figures" / "calibration.png").exists()
+
+
+def test_theta_from_the_stored_settings_when_the_options_lack_it(tmp_path):
+    write_runs(tmp_path, theta_in_options=False)
+    text = tables_markdown(ResultsStore(tmp_path), reference="casadi:ipopt")
+    assert "θ = 0.8)" in text and "θ = 0.95)" in text
+    assert "| casadi:ipopt | 1S | 0.95 | 2 | 0.960 (0.950–0.970) | 0.010 |" in text
+
+
+def test_calibration_figure_reads_theta_from_the_options_and_needs_two(tmp_path):
+    store = write_runs(tmp_path)
+    summary = store.summary()
+    assert calibration_figure(summary, tmp_path).name == "calibration.png"
+    one = summary[summary["formulation_options"].map(
+        lambda s: json.loads(s)["settings"]["theta"] == 0.8)]
+    assert calibration_figure(one, tmp_path / "none") is None
+    assert calibration_figure(summary.drop(columns="joint_satisfaction"), tmp_path) is None
+
+
+def test_runs_that_differ_only_in_theta_share_a_folder(tmp_path):
+    check_consistent(write_runs(tmp_path / "a"))  # no error
+    store = write_runs(tmp_path / "b", thetas=(0.8,))
+    meta = store.meta(store.run_ids()[0])
+    meta["config"]["formulation_options"]["settings"]["N"] = 9
+    store.write("other", _trace(0), meta)
+    with pytest.raises(ConfigError, match="formulation_options"):
+        check_consistent(store)
+
+
+@pytest.mark.parametrize(("options", "expected"), [
+    ({"network": "1d", "settings": {"theta": 0.9, "N": 8}}, {"network": "1d",
+                                                              "settings": {"N": 8}}),
+    ({"network": "1d", "settings": {"theta": 0.9}}, {"network": "1d"}),
+    ({"network": "1d"}, {"network": "1d"}),
+    (None, None),
+])
+def test_comparable_options_drop_only_theta(options, expected):
+    assert comparable_options(options) == expected
