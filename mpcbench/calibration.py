@@ -19,30 +19,27 @@ from mpcbench.results import ResultsStore
 from mpcbench.stats import mean_ci
 
 
-def option_setting(options: Any, name: str) -> Any:
-    """``settings[name]`` of a run's formulation options (a JSON string), else ``None``."""
+def run_settings(row: pd.Series, store: ResultsStore | None = None) -> dict[str, Any]:
+    """Settings of the run in ``row``: its stored resolved settings (when ``store`` is
+    given) updated by those of its formulation options (a JSON string)."""
+    stored = {}
+    if store is not None:
+        stored = store.meta(row["run_id"]).get("problem", {}).get("settings") or {}
     try:
-        settings = json.loads(options).get("settings") or {}
+        given = json.loads(row.get("formulation_options")).get("settings") or {}
     except (TypeError, ValueError, AttributeError):
-        return None
-    return settings.get(name) if isinstance(settings, dict) else None
-
-
-def run_setting(row: pd.Series, name: str, store: ResultsStore | None = None) -> Any:
-    """Setting ``name`` of the run in ``row``: its options', else its stored resolved value."""
-    value = option_setting(row.get("formulation_options"), name)
-    if value is None and store is not None:
-        value = store.meta(row["run_id"]).get("problem", {}).get("settings", {}).get(name)
-    return value
+        given = {}
+    return {**stored, **(given if isinstance(given, dict) else {})}
 
 
 def with_settings(summary: pd.DataFrame, store: ResultsStore | None = None,
                   names: Sequence[str] = ("theta", "regime")) -> pd.DataFrame:
     """Copy of ``summary`` with a column per setting in ``names`` (``None`` where unknown);
     ``theta`` as a float (NaN where unknown)."""
+    settings = [run_settings(row, store) for _, row in summary.iterrows()]
     out = summary.copy()
     for name in names:
-        values = [run_setting(row, name, store) for _, row in summary.iterrows()]
+        values = [s.get(name) for s in settings]
         if name == "theta":
             values = [math.nan if v is None else float(v) for v in values]
         out[name] = values

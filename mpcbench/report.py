@@ -1,7 +1,11 @@
 """Reports from a results folder: Markdown tables shaped like Tables 5.1/5.2, figures.
 
 ``write_report(results_dir)`` writes ``report.md`` and ``figures/*.png`` into the
-results folder and returns the Markdown text.
+results folder and returns the Markdown text. Per network and θ: per-pool tables of
+every violation measure the runs have and of MAE, beside the thesis' numbers; the
+chance-constraint measures, paired differences against a reference backend and a
+ranking (:mod:`mpcbench.sections`); the solver table. Runs of several θ add a
+calibration table and figure.
 """
 
 from __future__ import annotations
@@ -170,11 +174,6 @@ def _summary(store: ResultsStore) -> tuple[pd.DataFrame, list[str]]:
     return with_derived(with_settings(summary, store), outputs), outputs
 
 
-def _by_theta(block: pd.DataFrame):
-    """``(θ, runs)`` groups of a block in ascending θ (runs of unknown θ form one group)."""
-    return block.groupby("theta", sort=True, dropna=False)
-
-
 def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
     """The report's tables, per network and θ, with paired comparisons against ``reference``
     (default: ``casadi:ipopt`` when present, else the first backend; see
@@ -186,7 +185,8 @@ def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
         choose_reference(solver_labels(summary), reference)  # refuse an unknown name early
     parts = []
     for network, netblock in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
-        for _, block in _by_theta(netblock):
+        # ascending θ; runs of unknown θ form one group
+        for _, block in netblock.groupby("theta", sort=True, dropna=False):
             parts.append(_block_markdown(block, network, outputs, reference))
         section = calibration_section(netblock)
         if section:
@@ -194,11 +194,25 @@ def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
     return "\n".join(parts)
 
 
+def _thesis_markdown(block: pd.DataFrame, network: str, metric: str, outputs: list[str],
+                     order: list[str]) -> str:
+    """The thesis' table of ``metric`` (violations: beside ours), or ``""``."""
+    label = f"Thesis {PUBLISHED.get(network, ('', None))[0]} (C/GMRES, 50 runs)"
+    if metric == "violation_pct":
+        both = thesis_comparison(block, network, outputs, order)
+        if both is None:
+            return ""
+        note = _thesis_note("predicted" in set(both["measure"]))
+        return (f"{label} beside ours (means over seeds). Which measure each row is: "
+                f"{note}\n\n{_markdown(both)}\n")
+    pub = thesis_table(network, metric, order) if metric == "mae" else None
+    return "" if pub is None else f"{label}:\n\n{_markdown(pub)}\n"
+
+
 def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
                     reference: str | None) -> str:
     """Tables of the runs of one network and θ."""
     order = _scenario_order(block)
-    label = PUBLISHED.get(network, ("", None))[0]
     span = block["duration"].iloc[0]
     parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)})\n"]
     for metric, (title, what) in POOL_TABLES.items():
@@ -206,25 +220,12 @@ def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
             continue
         parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n\n{what}\n")
         parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
-        if metric == "violation_pct":
-            both = thesis_comparison(block, network, outputs, order)
-            if both is not None:
-                predicted = "predicted" in set(both["measure"])
-                parts.append(f"Thesis {label} (C/GMRES, 50 runs) beside ours (means over "
-                             f"seeds). Which measure each row is: {_thesis_note(predicted)}\n")
-                parts.append(_markdown(both) + "\n")
-        elif metric == "mae":
-            pub = thesis_table(network, metric, order)
-            if pub is not None:
-                parts.append(f"Thesis {label} (C/GMRES, 50 runs):\n")
-                parts.append(_markdown(pub) + "\n")
+        parts.append(_thesis_markdown(block, network, metric, outputs, order))
     labels = solver_labels(block)
     ref = reference if reference in labels else choose_reference(labels)
-    parts += [s for s in (chance_section(block, order), paired_section(block, ref),
-                          ranking_section(block)) if s]
-    parts.append("### Solvers\n")
-    parts.append(_markdown(solver_table(block)) + "\n")
-    return "\n".join(parts)
+    parts += [chance_section(block, order), paired_section(block, ref), ranking_section(block),
+              "### Solvers\n", _markdown(solver_table(block)) + "\n"]
+    return "\n".join(p for p in parts if p)
 
 
 def _figures(store: ResultsStore, fig_dir: Path) -> str:
