@@ -37,6 +37,18 @@ def interval(m: float, lo: float, hi: float) -> str:
     return f"{fmt(m)} ({fmt(lo)}–{fmt(hi)})"
 
 
+def signed(v: float) -> str:
+    """:func:`fmt` with a leading ``+`` on positive values (differences)."""
+    return ("+" if np.isfinite(v) and v > 0 else "") + fmt(v)
+
+
+def difference(m: float, lo: float, hi: float) -> str:
+    """A difference with its interval: ``+m [lo, hi]``, or ``+m`` when it collapses."""
+    if lo == hi:
+        return signed(m)
+    return f"{signed(m)} [{signed(lo)}, {signed(hi)}]"
+
+
 def with_ci(values: pd.Series) -> str:
     """Mean over seeds with its 95% bootstrap interval (:func:`mpcbench.stats.mean_ci`)."""
     return interval(*mean_ci(values))

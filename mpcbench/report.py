@@ -241,10 +241,12 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
     summary = full
     lines = ["## Figures\n"]
     known = thetas(full)
+    cal = figures.calibration_figure(full, fig_dir) if len(known) > 1 else None
     if len(known) > 1:
         shown = known[len(known) // 2]
-        summary = summary[summary["theta"] == shown]
-        lines.append(f"Runs of θ = {shown:g}; the calibration figure below shows every θ.\n")
+        summary = full[full["theta"] == shown]
+        lines.append(f"Runs of θ = {shown:g}"
+                     + ("; the calibration figure below shows every θ.\n" if cal else ".\n"))
     times: dict[str, list[np.ndarray]] = {}
     for (_, scenario, solver), grp in summary.groupby(
             [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
@@ -259,11 +261,9 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
                                             for r in ids)
     path = figures.solve_time_figure({k: np.concatenate(v) for k, v in times.items()}, fig_dir)
     lines.append(f"### Solve time per step\n\n![solve times](figures/{path.name})\n")
-    if len(known) > 1:
-        cal = figures.calibration_figure(full, fig_dir)
-        if cal is not None:
-            lines.append(f"### Calibration: promised θ against delivered joint satisfaction"
-                         f"\n\n![calibration](figures/{cal.name})\n")
+    if cal is not None:
+        lines.append(f"### Calibration: promised θ against delivered joint satisfaction"
+                     f"\n\n![calibration](figures/{cal.name})\n")
     return "\n".join(lines)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench.calibration import calibration_table
-from mpcbench.markdown import fmt, interval, markdown_table, with_ci
+from mpcbench.markdown import difference, fmt, interval, markdown_table, signed, with_ci
 from mpcbench.measures import COMPARED, present
 from mpcbench.paired import paired_differences, ranking, solver_labels
 
@@ -72,7 +72,7 @@ def chance_section(block: pd.DataFrame, order: Sequence[str]) -> str:
 def _cell(row: pd.Series) -> str:
     if row["pairs"] < 2:
         return "n/a"
-    return interval(row["mean"], row["low"], row["high"]) + ("*" if row["significant"] else "")
+    return difference(row["mean"], row["low"], row["high"]) + ("*" if row["significant"] else "")
 
 
 def paired_section(block: pd.DataFrame, reference: str) -> str:
@@ -105,7 +105,7 @@ def _paired_verdict(diffs: pd.DataFrame, reference: str) -> str:
                 f"be told apart from `{reference}` in these measures.")
     parts = []
     for (scenario, solver), g in sig.groupby(["scenario", "solver"], sort=False):
-        what = ", ".join(f"{COMPARED[m]} ({'+' if v > 0 else ''}{fmt(v)})"
+        what = ", ".join(f"{COMPARED[m]} ({signed(v)})"
                          for m, v in zip(g["measure"], g["mean"], strict=True))
         parts.append(f"`{solver}` in {scenario}: {what}")
     return ("Significant differences from `" + reference + "`: " + "; ".join(parts)
@@ -143,7 +143,7 @@ def calibration_section(block: pd.DataFrame) -> str:
         "θ": [f"{t:g}" for t in cal["theta"]], "runs": cal["runs"],
         "delivered": [interval(m, lo, hi) for m, lo, hi in
                       zip(cal["delivered"], cal["low"], cal["high"], strict=True)],
-        "delivered − θ": cal["gap"]})
+        "delivered − θ": [signed(g) for g in cal["gap"]]})
     broken = cal[cal["high"] < cal["theta"]]
     loose = cal[cal["low"] > cal["theta"]]
     verdict = (f"{len(broken)} of {len(cal)} points break the promise (interval below θ): "

@@ -91,14 +91,14 @@ def test_report_has_the_new_sections_per_theta_and_the_calibration_figure(tmp_pa
     assert "## Network `1d` (6 s runs, regime `binding`, θ = 0.8)" in text
     assert "## Network `1d` (6 s runs, regime `binding`, θ = 0.95)" in text
     # sqp:osqp costs exactly 1 more on every seed: mean 1, significant
-    assert "| 1S | sqp:osqp | 2 | 1.000* | 1.000* |" in text
+    assert "| 1S | sqp:osqp | 2 | +1.000* | +1.000* |" in text
     assert "`sqp:osqp` in 1S: worst-pool violation [%] (+1.000)" in text
     assert "closed-loop cost (+1.000)" in text
     # the cost ranking: ipopt first, sqp second (significantly worse)
     assert "| 1S | 1. casadi:ipopt (105.000) | 1. casadi:ipopt (0.625) |" in text
     assert "| 1S | 2. sqp:osqp (106.000) | 2. sqp:osqp (1.625) |" in text
     # calibration: per (backend, scenario, θ), satisfaction θ + 0.01 ± and θ − 0.01 + 0.01
-    assert "| casadi:ipopt | 1S | 0.8 | 2 | 0.810 (0.800–0.820) | 0.010 |" in text
+    assert "| casadi:ipopt | 1S | 0.8 | 2 | 0.810 (0.800–0.820) | +0.010 |" in text
     assert "| sqp:osqp | 1S | 0.95 | 2 | 0.950 (0.940–0.960) |" in text
     # the thesis comparison names both measures, ours beside theirs
     assert "| 1S | casadi:ipopt | predicted |" in text and "| 1S | thesis (C/GMRES) |" in text
@@ -146,7 +146,7 @@ def test_old_runs_without_the_new_measures_still_report(tmp_path):
                    "joint violation", "assisted_steps", "Calibration", "| predicted |"):
         assert absent not in text, absent
     assert "Paired differences" in text and "worst-pool violation [%]" in text
-    assert "| 1S | sqp:osqp | 2 | 1.000* | 0 | 1.000* |" in text  # worst, MAE, cost
+    assert "| 1S | sqp:osqp | 2 | +1.000* | 0 | +1.000* |" in text  # worst, MAE, cost
     assert "| 1S | casadi:ipopt | share of samples |" in text
     assert not (tmp_path / "figures" / "calibration.png").exists()
 
@@ -155,7 +155,7 @@ def test_theta_from_the_stored_settings_when_the_options_lack_it(tmp_path):
     write_runs(tmp_path, theta_in_options=False)
     text = tables_markdown(ResultsStore(tmp_path), reference="casadi:ipopt")
     assert "θ = 0.8)" in text and "θ = 0.95)" in text
-    assert "| casadi:ipopt | 1S | 0.95 | 2 | 0.960 (0.950–0.970) | 0.010 |" in text
+    assert "| casadi:ipopt | 1S | 0.95 | 2 | 0.960 (0.950–0.970) | +0.010 |" in text
 
 
 def test_calibration_figure_reads_theta_from_the_options_and_needs_two(tmp_path):
