@@ -70,8 +70,8 @@ def chance_section(block: pd.DataFrame, order: Sequence[str]) -> str:
 
 
 def _cell(row: pd.Series) -> str:
-    if row["pairs"] < 2:
-        return "n/a"
+    if row["pairs"] < 2:  # no interval; one pair still has a difference
+        return f"{signed(row['mean'])} [n/a]" if row["pairs"] else "n/a"
     return difference(row["mean"], row["low"], row["high"]) + ("*" if row["significant"] else "")
 
 
@@ -92,8 +92,8 @@ def paired_section(block: pd.DataFrame, reference: str) -> str:
     text = (f"### Paired differences against `{reference}` (backend − reference, 95% CI)\n\n"
             "Runs on the same scenario and seed see the same disturbances; each cell is the "
             "mean over the seeds both backends ran of the difference, with its bootstrap "
-            "interval; * marks an interval that excludes 0; n/a: fewer than 2 common "
-            "seeds.\n\n" + markdown_table(table) + "\n\n")
+            "interval; * marks an interval that excludes 0; n/a: no interval, fewer than 2 "
+            "common seeds.\n\n" + markdown_table(table) + "\n\n")
     return text + _paired_verdict(diffs, reference) + "\n"
 
 
@@ -101,7 +101,10 @@ def _paired_verdict(diffs: pd.DataFrame, reference: str) -> str:
     sig = diffs[diffs["significant"]]
     if sig.empty:
         n = int(diffs["pairs"].max())
-        return (f"No difference is significant: at {n} pair(s) of seeds the backends cannot "
+        if n < 2:
+            return (f"No interval: the backends share fewer than 2 seeds with `{reference}`, "
+                    "so they cannot be told apart.")
+        return (f"No difference is significant: at {n} pairs of seeds the backends cannot "
                 f"be told apart from `{reference}` in these measures.")
     parts = []
     for (scenario, solver), g in sig.groupby(["scenario", "solver"], sort=False):

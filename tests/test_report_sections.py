@@ -23,7 +23,7 @@ def _trace(seed: int) -> pd.DataFrame:
     t = np.arange(STEPS, dtype=float)
     data = {"time": t, "solve_time": np.full(STEPS, 0.01), "fallback": np.zeros(STEPS, bool),
             "iterations": np.full(STEPS, 3), "stage_cost": np.ones(STEPS),
-            "state_robot_x": np.sin(t + seed)}
+            "state_robot_x": np.sin(t + seed), "input_flow_in": np.full(STEPS, 0.01)}
     for i, name in enumerate(POOLS):
         data[f"true_level_{name}"] = 10.0 + 0.1 * i + 0.01 * t
         data[f"state_mean_{name}"] = 10.0 + 0.1 * i
@@ -113,7 +113,7 @@ def test_report_has_the_new_sections_per_theta_and_the_calibration_figure(tmp_pa
 def test_identical_backends_are_declared_indistinguishable(tmp_path):
     store = write_runs(tmp_path, thetas=(0.8,), solvers=(("casadi:ipopt", 0.0), ("b", 0.0)))
     text = tables_markdown(store)
-    assert "No difference is significant: at 2 pair(s) of seeds the backends cannot be told " \
+    assert "No difference is significant: at 2 pairs of seeds the backends cannot be told " \
            "apart from `casadi:ipopt`" in text
     assert "| 1S | 1. b (105.000) | 1. b (0.625) |" in text  # tied: both rank 1
     assert "| 1S | 1. casadi:ipopt (105.000) | 1. casadi:ipopt (0.625) |" in text
@@ -133,8 +133,17 @@ def test_reference_option_and_unknown_reference(tmp_path, capsys):
 def test_one_run_per_backend_gives_n_a(tmp_path):
     store = write_runs(tmp_path, thetas=(0.8,), seeds=(0,))
     text = tables_markdown(store)
-    assert "| 1S | sqp:osqp | 1 | n/a | n/a |" in text
-    assert "No difference is significant: at 1 pair(s)" in text
+    assert "| 1S | sqp:osqp | 1 | +1.000 [n/a] | +1.000 [n/a] |" in text
+    assert "No interval: the backends share fewer than 2 seeds with `casadi:ipopt`" in text
+
+
+def test_backends_without_common_seeds_give_n_a(tmp_path):
+    store = write_runs(tmp_path, thetas=(0.8,))
+    for rid in store.run_ids():  # ipopt keeps seed 1 only, sqp seed 0 only
+        if ("ipopt" in rid and "seed0" in rid) or ("osqp" in rid and "seed1" in rid):
+            store.path(rid).unlink()
+    text = tables_markdown(store)
+    assert "| 1S | sqp:osqp | 0 | n/a | n/a |" in text
 
 
 def test_old_runs_without_the_new_measures_still_report(tmp_path):
