@@ -147,22 +147,30 @@ def calibration_section(block: pd.DataFrame) -> str:
         "delivered": [interval(m, lo, hi) for m, lo, hi in
                       zip(cal["delivered"], cal["low"], cal["high"], strict=True)],
         "delivered − θ": [signed(g) for g in cal["gap"]]})
-    broken = cal[cal["high"] < cal["theta"]]
-    loose = cal[cal["low"] > cal["theta"]]
-    verdict = (f"{len(broken)} of {len(cal)} points break the promise (interval below θ): "
-               + _points(broken) + f". {len(loose)} deliver more than promised (interval "
-               f"above θ). The rest cannot be told from θ at these numbers of seeds.")
     return ("### Calibration of the chance constraint\n\n"
             "Promised θ against the delivered joint satisfaction (share of samples with "
             "every pool within its limit), mean over seeds with 95% interval.\n\n"
-            + markdown_table(table) + "\n\n" + verdict + "\n")
+            + markdown_table(table) + "\n\n" + _calibration_verdict(cal) + "\n")
 
 
-def _points(cal: pd.DataFrame) -> str:
-    if cal.empty:
-        return "none"
-    return ", ".join(f"`{s}` {sc} θ = {t:g}" for s, sc, t in
-                     zip(cal["solver"], cal["scenario"], cal["theta"], strict=True))
+def _calibration_verdict(cal: pd.DataFrame) -> str:
+    """Which points break the promise, how many exceed it, and each backend's mean margin."""
+    judged = cal[cal["runs"] >= 2]  # a single run has no interval
+    broken = judged[judged["high"] < judged["theta"]]
+    loose = judged[judged["low"] > judged["theta"]]
+    if broken.empty:
+        text = "No point breaks the promise (no interval lies below θ). "
+    else:
+        text = "Points that break the promise (interval below θ): " + ", ".join(
+            f"`{s}` {sc} θ = {t:g}" for s, sc, t in
+            zip(broken["solver"], broken["scenario"], broken["theta"], strict=True)) + ". "
+    text += (f"{len(loose)} of {len(cal)} points deliver more than promised (interval above "
+             "θ); the rest cannot be told from θ at these numbers of seeds")
+    if len(judged) < len(cal):
+        text += " (points of a single run are not judged)"
+    margins = cal.groupby("solver", sort=False)["gap"].mean()
+    return (text + ". Mean delivered − θ per backend (its conservatism): "
+            + ", ".join(f"`{k}` {signed(v)}" for k, v in margins.items()) + ".")
 
 
 def regime_and_theta(block: pd.DataFrame) -> str:

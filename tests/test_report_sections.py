@@ -14,6 +14,7 @@ from mpcbench.errors import ConfigError
 from mpcbench.figures import calibration_figure
 from mpcbench.report import check_consistent, comparable_options, tables_markdown, write_report
 from mpcbench.results import ResultsStore
+from mpcbench.sections import calibration_section
 
 POOLS = [f"P{i}" for i in range(1, 8)]  # as many as the thesis' Table 5.1
 STEPS = 6
@@ -100,6 +101,8 @@ def test_report_has_the_new_sections_per_theta_and_the_calibration_figure(tmp_pa
     # calibration: per (backend, scenario, θ), satisfaction θ + 0.01 ± and θ − 0.01 + 0.01
     assert "| casadi:ipopt | 1S | 0.8 | 2 | 0.810 (0.800–0.820) | +0.010 |" in text
     assert "| sqp:osqp | 1S | 0.95 | 2 | 0.950 (0.940–0.960) |" in text
+    assert "No point breaks the promise" in text and "0 of 4 points deliver more" in text
+    assert "Mean delivered − θ per backend (its conservatism): `casadi:ipopt` +0.010" in text
     # the thesis comparison names both measures, ours beside theirs
     assert "| 1S | casadi:ipopt | predicted |" in text and "| 1S | thesis (C/GMRES) |" in text
     assert "share of samples" in text and "evidently the mean predicted violation" in text
@@ -196,3 +199,17 @@ def test_runs_that_differ_only_in_theta_share_a_folder(tmp_path):
 ])
 def test_comparable_options_drop_only_theta(options, expected):
     assert comparable_options(options) == expected
+
+
+def test_calibration_verdict_names_broken_promises_and_skips_single_runs():
+    rows = [("A", 0.9, [0.80, 0.82, 0.81]), ("A", 0.5, [0.90, 0.95, 0.92]),
+            ("B", 0.9, [0.95]), ("B", 0.5, [0.55, 0.45])]
+    block = pd.DataFrame([{"solver_label": s, "scenario": "1S", "theta": t, "seed": i,
+                           "joint_satisfaction": v}
+                          for s, t, vals in rows for i, v in enumerate(vals)])
+    text = calibration_section(block)
+    assert "Points that break the promise (interval below θ): `A` 1S θ = 0.9." in text
+    assert "1 of 4 points deliver more than promised" in text  # A at 0.5
+    assert "(points of a single run are not judged)" in text
+    assert "`A` +0.167, `B` +0.025" in text  # means of (-0.09, +0.423) and (+0.05, 0)
+    assert calibration_section(block[block["theta"] == 0.9]) == ""  # one θ: no section
