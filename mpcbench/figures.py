@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -216,8 +217,11 @@ def performance_profile_figure(df, out_dir: Path, time_limit: float) -> Path:
     return _save(fig, out_dir / "performance_profile.png")
 
 
-def calibration_figure(summary, out_dir: Path) -> Path | None:
+def calibration_figure(summary, out_dir: Path, label: str = "") -> Path | None:
     """Promised θ against delivered joint satisfaction, one panel per backend.
+
+    Written to ``calibration.png``, or ``calibration_<label>.png`` with ``label`` (e.g. the
+    network) also in the title.
 
     Each point is the mean over seeds of the runs' ``joint_satisfaction`` with its 95%
     bootstrap interval as error bar, one marker per scenario; the diagonal is a
@@ -265,5 +269,7 @@ def calibration_figure(summary, out_dir: Path) -> Path | None:
     for ax in axes[:, 0]:
         ax.set_ylabel("delivered joint satisfaction")
     axes.flat[0].legend(fontsize=7, loc="lower right")
-    fig.suptitle("Calibration of the chance constraint (mean over seeds, 95% interval)")
-    return _save(fig, out_dir / "calibration.png")
+    fig.suptitle(f"Calibration of the chance constraint{' — ' + label if label else ''} "
+                 "(mean over seeds, 95% interval)")
+    safe = re.sub(r"[^A-Za-z0-9_.=-]+", "-", label)
+    return _save(fig, out_dir / (f"calibration_{safe}.png" if label else "calibration.png"))

@@ -241,12 +241,15 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
     summary = full
     lines = ["## Figures\n"]
     known = thetas(full)
-    cal = figures.calibration_figure(full, fig_dir) if len(known) > 1 else None
+    networks = full.groupby(full.apply(_network_of, axis=1), sort=False)
+    cal = [figures.calibration_figure(b, fig_dir, n if networks.ngroups > 1 else "")
+           for n, b in networks] if len(known) > 1 else []
+    cal = [c for c in cal if c is not None]
     if len(known) > 1:
         shown = known[len(known) // 2]
         summary = full[full["theta"] == shown]
         lines.append(f"Runs of θ = {shown:g}"
-                     + ("; the calibration figure below shows every θ.\n" if cal else ".\n"))
+                     + ("; the calibration figures below show every θ.\n" if cal else ".\n"))
     times: dict[str, list[np.ndarray]] = {}
     for (_, scenario, solver), grp in summary.groupby(
             [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
@@ -261,9 +264,9 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
                                             for r in ids)
     path = figures.solve_time_figure({k: np.concatenate(v) for k, v in times.items()}, fig_dir)
     lines.append(f"### Solve time per step\n\n![solve times](figures/{path.name})\n")
-    if cal is not None:
-        lines.append(f"### Calibration: promised θ against delivered joint satisfaction"
-                     f"\n\n![calibration](figures/{cal.name})\n")
+    if cal:
+        lines.append("### Calibration: promised θ against delivered joint satisfaction\n")
+        lines += [f"![{c.stem}](figures/{c.name})\n" for c in cal]
     return "\n".join(lines)
 
 

@@ -54,14 +54,15 @@ def _metrics(solver_shift: float, seed: int, theta: float, new: bool) -> dict[st
 
 
 def write_runs(root, thetas=(0.8, 0.95), seeds=(0, 1), new=True, theta_in_options=True,
-               solvers=(("casadi:ipopt", 0.0), ("sqp:osqp", 1.0))) -> ResultsStore:
+               solvers=(("casadi:ipopt", 0.0), ("sqp:osqp", 1.0)),
+               network="1d") -> ResultsStore:
     """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed."""
     store = ResultsStore(root)
     state_names = ["robot_x"] + [f"mean_{p}" for p in POOLS] + [f"var_{p}" for p in POOLS]
     for theta in thetas:
         for label, shift in solvers:
             for seed in seeds:
-                options = {"network": "1d",
+                options = {"network": network,
                            "settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
                 config = {"formulation": "canal", "formulation_options": options,
                           "scenario": "1S", "solver": label, "solver_label": label,
@@ -75,7 +76,7 @@ def write_runs(root, thetas=(0.8, 0.95), seeds=(0, 1), new=True, theta_in_option
                                          "level_variance": list(range(8, 15))},
                         "output_names": POOLS, "reference": [10.0] * 7, "upper": [11.0] * 7,
                         "sampling_time": 1.0, "provenance": {"packages": {"x": "1"}}}
-                rid = f"1S__{label.replace(':', '-')}__seed{seed}__t{theta}"
+                rid = f"1S__{label.replace(':', '-')}__seed{seed}__t{theta}__{network}"
                 store.write(rid, _trace(seed), meta)
     return store
 
@@ -213,3 +214,12 @@ def test_calibration_verdict_names_broken_promises_and_skips_single_runs():
     assert "(points of a single run are not judged)" in text
     assert "`A` +0.167, `B` +0.025" in text  # means of (-0.09, +0.423) and (+0.05, 0)
     assert calibration_section(block[block["theta"] == 0.9]) == ""  # one θ: no section
+
+
+def test_one_calibration_figure_per_network(tmp_path):
+    write_runs(tmp_path, solvers=(("casadi:ipopt", 0.0),))
+    write_runs(tmp_path, solvers=(("casadi:ipopt", 0.0),), network="2d")
+    text = write_report(tmp_path)
+    assert "## Network `2d`: calibration" in text and "## Network `1d`: calibration" in text
+    for name in ("calibration_1d.png", "calibration_2d.png"):
+        assert (tmp_path / "figures" / name).exists() and f"figures/{name}" in text
