@@ -164,27 +164,31 @@ def _thesis_note(predicted: bool) -> str:
             + ", so compare it with *predicted*.")
 
 
-def _summary(store: ResultsStore) -> tuple[pd.DataFrame, list[str]]:
-    """The store's summary with θ, regime (:mod:`mpcbench.calibration`) and the derived
-    measures (:mod:`mpcbench.measures`), and the output names."""
+def _summary(store: ResultsStore) -> pd.DataFrame:
+    """The store's summary with each run's θ and regime (:mod:`mpcbench.calibration`)."""
     summary = store.summary()
-    if summary.empty:
-        return summary, []
-    outputs = store.meta(summary["run_id"].iloc[0])["output_names"]
-    return with_derived(with_settings(summary, store), outputs), outputs
+    return summary if summary.empty else with_settings(summary, store)
+
+
+def _networks(summary: pd.DataFrame, store: ResultsStore):
+    """``(network, runs, output names)`` per network, the runs with the derived measures
+    (:mod:`mpcbench.measures`)."""
+    for network, block in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
+        outputs = store.meta(block["run_id"].iloc[0])["output_names"]
+        yield network, with_derived(block, outputs), outputs
 
 
 def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
     """The report's tables, per network and θ, with paired comparisons against ``reference``
     (default: ``casadi:ipopt`` when present, else the first backend; see
     :func:`mpcbench.paired.choose_reference`)."""
-    summary, outputs = _summary(store)
+    summary = _summary(store)
     if summary.empty:
         return "No finished runs.\n"
     if reference is not None:
         choose_reference(solver_labels(summary), reference)  # refuse an unknown name early
     parts = []
-    for network, netblock in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
+    for network, netblock, outputs in _networks(summary, store):
         # ascending θ; runs of unknown θ form one group
         for _, block in netblock.groupby("theta", sort=True, dropna=False):
             parts.append(_block_markdown(block, network, outputs, reference))
@@ -237,7 +241,7 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
     from mpcbench import figures
 
     fig_dir.mkdir(exist_ok=True)
-    full, _ = _summary(store)
+    full = _summary(store)
     summary = full
     lines = ["## Figures\n"]
     known = thetas(full)
