@@ -86,7 +86,7 @@ def thesis_comparison(block: pd.DataFrame, network: str, outputs: list[str],
     pub = thesis_table(network, "violation_pct", order)
     if pub is None or pub.shape[1] - 1 != len(outputs):
         return None
-    labels = list(dict.fromkeys(block["solver_label"]))
+    labels = solver_labels(block)
     measures = [(m, name) for m, name in (("predicted_violation_pct", "predicted"),
                                           ("violation_pct", "share of samples"))
                 if pool_columns(block, m, outputs)]
