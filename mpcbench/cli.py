@@ -1,7 +1,16 @@
 """Command line: ``mpcbench run``, ``mpcbench list``, ``mpcbench report``.
 
-Any :class:`~mpcbench.errors.MpcbenchError` (bad study file, unknown solver, ...)
-is printed as one line ``mpcbench: error: ...`` with exit code 2, never a traceback.
+Exit codes:
+
+* 0: success; for ``run``, every requested run finished (now or before);
+* 1: ``bench --compare`` found a regression;
+* 2: invalid input: any :class:`~mpcbench.errors.MpcbenchError` (bad study file,
+  unknown solver, ...) is printed as one line ``mpcbench: error: ...``, never a
+  traceback;
+* 3: ``run``: some runs failed; each is listed on stderr as one line
+  ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
+  saying how many of how many failed (the list is also in ``failed_runs.json``);
+* 130: interrupted by Ctrl-C; finished runs are kept.
 """
 
 from __future__ import annotations
@@ -26,6 +35,13 @@ from mpcbench.study import (
     load_study,
 )
 
+#: exit code of ``mpcbench run`` when some runs failed (the others are kept)
+EXIT_RUNS_FAILED = 3
+EXIT_CODES = """exit codes: 0 every requested run finished; 2 invalid input (one line
+mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
+mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
+130 interrupted (finished runs are kept)."""
+
 
 def _cmd_run(args: argparse.Namespace) -> int:
     study = load_study(args.study) if args.study else builtin_study("quick")
@@ -44,12 +60,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store = ResultsStore(output)
     executor = args.executor or study.executor
     print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
-    execute(runs, store, executor=executor, workers=args.workers or study.workers,
-            show_progress=not args.quiet, address=args.address or study.address)
-    report = write_report(output, figures=not args.no_figures)
-    print(tables_markdown(store))
-    del report
-    print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    outcome = execute(runs, store, executor=executor, workers=args.workers or study.workers,
+                      show_progress=not args.quiet, address=args.address or study.address)
+    if outcome.finished:
+        write_report(output, figures=not args.no_figures)
+        print(tables_markdown(store))
+        print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    if outcome.failed:
+        print(f"mpcbench: {len(outcome.failed)} of {outcome.requested} run(s) failed "
+              f"(listed in {output / 'failed_runs.json'})", file=sys.stderr)
+        return EXIT_RUNS_FAILED
     return 0
 
 
@@ -166,7 +186,8 @@ def _positive_int(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mpcbench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a study (default: the built-in quick study)")
+    run = sub.add_parser("run", help="run a study (default: the built-in quick study)",
+                         epilog=EXIT_CODES)
     run.add_argument("study", nargs="?", help="study TOML file")
     run.add_argument("--output", "-o", help="results folder (default: the study's)")
     run.add_argument("--executor", choices=["serial", "process", "dask"],

@@ -46,3 +46,8 @@ def validation_message(exc, source: str, fields: list[str] | None = None) -> str
             msg += f"; allowed fields: {', '.join(fields)}"
     more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
     return f"{source}: field '{loc}': {msg}{more}"
+
+
+def one_line(text: str) -> str:
+    """``text`` with its line breaks (and the indentation after them) folded into spaces."""
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())

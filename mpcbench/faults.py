@@ -2,12 +2,19 @@
 
 ``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour),
 ``fault:raise`` raises from ``solve`` (a buggy backend), ``fault:nan`` returns a NaN
-plan that claims success, ``fault:fail`` returns a failed status with a zero plan.
+plan that claims success, ``fault:fail`` returns a failed status with a zero plan,
+``fault:die`` ends its process at once (a crashed worker; never use it serially).
+
+``options["once"]``, a file path: misbehave only while that file does not exist
+(the first misbehaviour creates it), then act like ``fault:fail``: a fault that a
+retry gets past.
 """
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,7 +24,7 @@ from mpcbench.solution import Solution, Status
 
 class FaultSolver:
     family = "fault"
-    variants = ("hang", "raise", "nan", "fail")
+    variants = ("hang", "raise", "nan", "fail", "die")
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
 
     def __init__(self, variant: str = "fail"):
@@ -31,17 +38,27 @@ class FaultSolver:
     def setup(self, transcription: Any, options: dict[str, Any] | None = None) -> None:
         self.nlp = transcription
         self.seconds = float((options or {}).get("seconds", 3600.0))
+        once = (options or {}).get("once")
+        self.once = None if once is None else Path(once)
 
     def reset(self) -> None:
         pass
 
     def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
         N, nx, nu = self.nlp.N, self.nlp.nx, self.nlp.nu
-        if self.variant == "hang":
+        variant = self.variant
+        if self.once is not None:
+            if self.once.exists():
+                variant = "fail"
+            else:
+                self.once.touch()
+        if variant == "hang":
             time.sleep(self.seconds)
-        if self.variant == "raise":
+        if variant == "raise":
             raise RuntimeError("injected backend bug")
-        if self.variant == "nan":
+        if variant == "die":
+            os._exit(70)
+        if variant == "nan":
             return Solution(X=np.full((N + 1, nx), np.nan), U=np.full((N, nu), np.nan),
                             status=Status.SUCCESS, solve_time=0.0)
         return Solution(X=np.tile(x0, (N + 1, 1)), U=np.zeros((N, nu)),

@@ -13,17 +13,19 @@ import json
 import multiprocessing
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 from tqdm import tqdm
 
-from mpcbench import registry
+from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
-from mpcbench.errors import ConfigError, MpcbenchError
+from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
@@ -141,38 +143,72 @@ def resolve_durations(runs: list[RunSpec]) -> list[RunSpec]:
     return out
 
 
+@dataclass
+class Outcome:
+    """What :func:`execute` did with the runs it was given."""
+
+    #: runs finished by this call
+    done: list[str] = field(default_factory=list)
+    #: runs finished before (found in the store, not run again)
+    skipped: list[str] = field(default_factory=list)
+    #: runs that raised: run id -> ``"ExceptionType: message"`` (one line)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def requested(self) -> int:
+        return len(self.done) + len(self.skipped) + len(self.failed)
+
+    @property
+    def finished(self) -> int:
+        return len(self.done) + len(self.skipped)
+
+
+def failure_line(run_id: str, message: str) -> str:
+    """The one stderr line that reports a failed run."""
+    return f"mpcbench: run {run_id} failed: {message}"
+
+
 def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
             workers: int | None = None, show_progress: bool = True,
-            address: str | None = None) -> list[str]:
-    """Run every unfinished run of ``runs``; returns the ids of runs done now.
+            address: str | None = None) -> Outcome:
+    """Run every unfinished run of ``runs``; returns what was done, skipped and failed.
 
     ``executor``: ``"serial"``, ``"process"`` (a local pool, one worker per core by
     default) or ``"dask"`` (a ``dask.distributed`` scheduler at ``address``, or a
     ``LocalCluster`` of ``workers`` processes without one). Every run seeds its own
     generator, so traces do not depend on the executor or the number of workers.
-    A run that raises is reported and recorded in ``failed_runs.json``; the others go on.
+    A run that raises is reported on stderr (:func:`failure_line`) and recorded in
+    ``failed_runs.json``; the others go on. A :class:`MpcbenchError` raised inside a
+    run aborts the study only when every remaining run uses the same solver
+    configuration (it would fail them all alike).
     """
     runs = resolve_durations(runs)
-    todo = [r for r in runs if not store.has(r.run_id)]
-    skipped = len(runs) - len(todo)
-    done: list[str] = []
+    outcome = Outcome()
+    todo = []
+    for run in runs:
+        (outcome.skipped if store.has(run.run_id) else todo).append(run)
+    outcome.skipped = [r.run_id for r in outcome.skipped]
     if not todo:
-        return done
+        _record_failures(store, {}, set())
+        return outcome
     total = sum(r.duration for r in todo)  # progress unit: simulated seconds
-    desc = f"{len(todo)} run(s)" + (f", {skipped} already done" if skipped else "")
+    desc = f"{len(todo)} run(s)" + (f", {len(outcome.skipped)} already done"
+                                    if outcome.skipped else "")
     bar = tqdm(total=total, desc=desc, unit=" sim-s", disable=not show_progress,
                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s "
                "[{elapsed}<{remaining}]")
-    failures: dict[str, str] = {}
+    attempted: set[str] = set()
 
     def finished(run: RunSpec, error: BaseException | None) -> None:
+        attempted.add(run.run_id)
         if error is None:
-            done.append(run.run_id)
-        elif isinstance(error, MpcbenchError):
-            raise error  # a configuration problem: every further run would fail alike
-        else:
-            failures[run.run_id] = f"{type(error).__name__}: {error}"
-            bar.write(f"run {run.run_id} failed: {failures[run.run_id]}")
+            outcome.done.append(run.run_id)
+            return
+        if isinstance(error, MpcbenchError) and all(
+                r.group_key[1] == run.group_key[1] for r in todo):
+            raise error  # a configuration problem every further run would hit alike
+        outcome.failed[run.run_id] = one_line(f"{type(error).__name__}: {error}")
+        tqdm.write(failure_line(run.run_id, outcome.failed[run.run_id]), file=sys.stderr)
 
     todo.sort(key=lambda r: r.group_key)  # runs of one group share a prepared solver
     try:
@@ -190,16 +226,29 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
             _run_process_pool(todo, store, workers or os.cpu_count() or 1, bar, finished)
     finally:
         bar.close()
-        if failures:
-            _record_failures(store, failures)
-    return done
+        _record_failures(store, outcome.failed,
+                         {r.run_id for r in todo} - attempted)
+    return outcome
 
 
-def _record_failures(store: ResultsStore, failures: dict[str, str]) -> None:
+def _record_failures(store: ResultsStore, failures: dict[str, str],
+                     not_attempted: set[str]) -> None:
+    """``failed_runs.json``: the failures of the latest attempt, deleted when there are none.
+
+    Entries of runs this attempt did not reach (it was interrupted) are kept.
+    """
     path = store.root / "failed_runs.json"
-    old = json.loads(path.read_text()) if path.exists() else {}
-    old.update(failures)
-    path.write_text(json.dumps(old, indent=1))
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        old = {}
+    if not isinstance(old, dict):
+        old = {}
+    latest = {k: v for k, v in old.items() if k in not_attempted} | failures
+    if latest:
+        atomic.write_text(path, json.dumps(latest, indent=1))
+    else:
+        path.unlink(missing_ok=True)
 
 
 class HungRunError(RuntimeError):

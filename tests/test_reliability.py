@@ -110,7 +110,8 @@ def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
                     {"name": "casadi:ipopt"}]})
     store = ResultsStore(tmp_path)
     t0 = time.time()
-    done = execute(expand(study), store, executor="process", workers=2, show_progress=False)
+    done = execute(expand(study), store, executor="process", workers=2,
+                   show_progress=False).done
     assert time.time() - t0 < 120
     assert len(done) == 2 and all("ipopt" in rid for rid in done)
     failed = json.loads((tmp_path / "failed_runs.json").read_text())
@@ -132,12 +133,16 @@ def test_a_backend_that_raises_fails_its_runs_only(tmp_path):
         "formulation_options": {"network": "1d", "settings": {"N": 6}},
         "solvers": [{"name": "fault:raise"}, {"name": "casadi:ipopt"}]})
     store = ResultsStore(tmp_path)
-    done = execute(expand(study), store, executor="serial", show_progress=False)
+    outcome = execute(expand(study), store, executor="serial", show_progress=False)
+    done = outcome.done
     assert len(done) == 2 and all("ipopt" in rid for rid in done)
     failed = json.loads((tmp_path / "failed_runs.json").read_text())
+    assert failed == outcome.failed
     assert len(failed) == 2 and all("injected backend bug" in m for m in failed.values())
     # re-run: the finished runs are skipped, only the failed ones are tried again
-    assert execute(expand(study), store, executor="serial", show_progress=False) == []
+    again = execute(expand(study), store, executor="serial", show_progress=False)
+    assert again.done == [] and sorted(again.skipped) == sorted(done)
+    assert again.failed.keys() == failed.keys()
     assert sorted(store.run_ids()) == sorted(done)
     assert json.loads((tmp_path / "failed_runs.json").read_text()).keys() == failed.keys()
 
