@@ -18,11 +18,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any, NoReturn
 
 from tqdm import tqdm
 
 from mpcbench import interrupt, registry
-from mpcbench.errors import MpcbenchError
+from mpcbench.errors import MpcbenchError, one_line
+from mpcbench.preflight import check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
@@ -33,6 +35,7 @@ from mpcbench.study import (
     builtin_study,
     expand,
     load_study,
+    with_overrides,
 )
 
 #: exit code of ``mpcbench run`` when some runs failed (the others are kept)
@@ -45,22 +48,17 @@ mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
 
 def _cmd_run(args: argparse.Namespace) -> int:
     study = load_study(args.study) if args.study else builtin_study("quick")
+    study = with_overrides(study, _run_overrides(study, args))
     output = Path(args.output or study.output or f"results/{study.name}")
-    if args.seeds is not None:
-        study = study.model_copy(update={"seeds": args.seeds})
-    if args.duration is not None:
-        study = study.model_copy(update={"duration": args.duration})
-    if args.network is not None:
-        options = {**study.formulation_options, "network": args.network}
-        study = study.model_copy(update={"formulation_options": options})
-    study = _with_solver_overrides(study, args.solver or [], args.option or [])
+    check_run_count(study.n_runs, force=args.force)
     runs = expand(study)
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
+    runs = prepare(runs, force=args.force)
     store = ResultsStore(output)
     executor = args.executor or study.executor
     print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
-    outcome = execute(runs, store, executor=executor, workers=args.workers or study.workers,
+    outcome = execute(runs, store, executor=executor, workers=study.workers,
                       show_progress=not args.quiet, address=args.address or study.address)
     if outcome.finished:
         write_report(output, figures=not args.no_figures)
@@ -73,14 +71,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _with_solver_overrides(study: StudySpec, names: list[str],
-                           assignments: list[str]) -> StudySpec:
-    """``--solver`` replaces the study's backends; ``--option SOLVER.KEY=VALUE`` edits one."""
-    solvers = [SolverSpec(name=n) for n in names] if names else list(study.solvers)
-    by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
-                                        assignments)
-    solvers = [s.model_copy(update={"options": by_label[s.display]}) for s in solvers]
-    return study.model_copy(update={"solvers": solvers})
+def _run_overrides(study: StudySpec, args: argparse.Namespace) -> dict[str, Any]:
+    """The study fields the command line changes, to validate like the study file's."""
+    updates: dict[str, Any] = {key: getattr(args, key) for key in ("seeds", "duration",
+                                                                   "workers")
+                               if getattr(args, key) is not None}
+    if args.network is not None:
+        updates["formulation_options"] = {**study.formulation_options,
+                                          "network": args.network}
+    if args.solver or args.option:
+        solvers = ([SolverSpec(name=n) for n in args.solver] if args.solver
+                   else list(study.solvers))
+        by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
+                                            args.option or [])
+        updates["solvers"] = [{**s.model_dump(exclude_unset=True),
+                               "options": by_label[s.display]} for s in solvers]
+    return updates
 
 
 def _cmd_openloop(args: argparse.Namespace) -> int:
@@ -183,8 +189,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"mpcbench: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mpcbench", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="mpcbench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a study (default: the built-in quick study)",
                          epilog=EXIT_CODES)
@@ -195,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--address", help="dask scheduler, e.g. tcp://HOST:8786 "
                      "(default with --executor dask: a local cluster)")
     run.add_argument("--workers", type=int, help="process-pool size (default: one per core)")
-    run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
+    run.add_argument("--seeds", type=int, help="number of seeds (overrides the study)")
     run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")
     run.add_argument("--network", help="network preset or TOML file (overrides the study's)")
     run.add_argument("--solver", action="append", metavar="NAME",
@@ -203,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "e.g. sqp-rti:osqp")
     run.add_argument("--option", action="append", metavar="SOLVER.KEY=VALUE",
                      help="change one backend option, e.g. sqp-rti:osqp.preset=mpc")
+    run.add_argument("--force", action="store_true",
+                     help="run a study above the size limits (runs, steps per run, horizon)")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
@@ -239,12 +254,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed as one line
+        return exc.code if isinstance(exc.code, int) else 2
     interrupt.install()
     try:
         return args.func(args)
     except MpcbenchError as exc:
-        print(f"mpcbench: error: {exc}", file=sys.stderr)
+        print(f"mpcbench: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mpcbench: interrupted; finished runs are saved, re-run to resume",

@@ -40,12 +40,14 @@ def validation_message(exc, source: str, fields: list[str] | None = None) -> str
     loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
     loc = loc.encode("unicode_escape").decode("ascii")
     msg = err["msg"]
+    if err["type"] == "value_error" and "error" in err.get("ctx", {}):
+        msg = str(err["ctx"]["error"])  # our own validators' message, without a prefix
     if err["type"] == "extra_forbidden":
         msg = "unknown field"
         if fields and len(err["loc"]) == 1:
             msg += f"; allowed fields: {', '.join(fields)}"
     more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-    return f"{source}: field '{loc}': {msg}{more}"
+    return one_line(f"{source}: field '{loc}': {msg}{more}")
 
 
 def one_line(text: str) -> str:

@@ -27,6 +27,7 @@ from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
+from mpcbench.preflight import prepare
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
 from mpcbench.transcription import Transcription
@@ -126,23 +127,6 @@ def execute_run(run: RunSpec, store_root: str,
     return run.run_id, len(trace)
 
 
-def resolve_durations(runs: list[RunSpec]) -> list[RunSpec]:
-    """Runs with the formulation's default duration filled in where the study gave none."""
-    from dataclasses import replace
-
-    known: dict[str, float] = {}
-    out = []
-    for run in runs:
-        if run.duration is None:
-            key = run.group_key[0]
-            if key not in known:
-                known[key] = registry.formulation(
-                    run.formulation, **run.formulation_options).build(run.scenario).duration
-            run = replace(run, duration=known[key])
-        out.append(run)
-    return out
-
-
 @dataclass
 class Outcome:
     """What :func:`execute` did with the runs it was given."""
@@ -177,12 +161,13 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
     default) or ``"dask"`` (a ``dask.distributed`` scheduler at ``address``, or a
     ``LocalCluster`` of ``workers`` processes without one). Every run seeds its own
     generator, so traces do not depend on the executor or the number of workers.
-    A run that raises is reported on stderr (:func:`failure_line`) and recorded in
+    ``runs`` go through :func:`mpcbench.preflight.prepare` first (without its size
+    limits). A run that raises is reported on stderr (:func:`failure_line`) and recorded in
     ``failed_runs.json``; the others go on. A :class:`MpcbenchError` raised inside a
     run aborts the study only when every remaining run uses the same solver
     configuration (it would fail them all alike).
     """
-    runs = resolve_durations(runs)
+    runs = prepare(runs, force=True)
     outcome = Outcome()
     todo = []
     for run in runs:

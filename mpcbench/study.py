@@ -25,7 +25,9 @@ options, seeds, duration and where results go::
     options = { tol = 1e-6 }
     solve_time_limit = 0.5          # this backend's own per-solve limit (optional)
 
-Every field is checked; a bad one is reported with its name and what is allowed.
+Every field is checked strictly (no booleans or floats where integers belong, no
+numbers given as strings, no duplicate scenarios or solver labels); a bad one is
+reported with its name and what is allowed.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import reprlib
 import sys
 from dataclasses import dataclass
 from importlib import resources
@@ -41,7 +44,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from mpcbench.errors import ConfigError, validation_message
+from mpcbench.errors import ConfigError, one_line, validation_message
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -49,8 +52,12 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
+#: shared by every model of a study file: unknown fields, NaN/inf and lax casts refused
+STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+
 class SolverSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = STRICT
     name: str = Field(min_length=1)
     label: str | None = None
     options: dict[str, Any] = Field(default_factory=dict)
@@ -65,7 +72,7 @@ class SolverSpec(BaseModel):
 class OpenLoopSpec(BaseModel):
     """Open-loop benchmark settings (``mpcbench openloop``)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = STRICT
     instances: int = Field(10, ge=1)  # per scenario
     every: int = Field(10, ge=1)  # closed-loop steps between sampled states
     preset: Literal["default", "high_accuracy", "low_accuracy"] = "default"
@@ -73,7 +80,7 @@ class OpenLoopSpec(BaseModel):
 
 
 class StudySpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = STRICT
     name: str = Field(min_length=1)
     description: str = ""
     formulation: str = "canal"
@@ -95,18 +102,57 @@ class StudySpec(BaseModel):
     workers: int | None = Field(None, ge=1)
     address: str | None = None
 
-    @field_validator("seeds")
+    @field_validator("seeds", mode="before")
     @classmethod
-    def _seeds(cls, v: int | list[int]) -> int | list[int]:
+    def _seeds(cls, v: Any) -> int | list[int]:
+        def integer(x: Any) -> bool:
+            return isinstance(x, int) and not isinstance(x, bool)
+
+        if not (integer(v) or isinstance(v, list) and all(integer(x) for x in v)):
+            raise ValueError("must be a positive count or a list of integers, got "
+                             + reprlib.repr(v))
         if isinstance(v, int) and v < 1:
             raise ValueError("must be a positive count or a list of integers")
         if isinstance(v, list) and (not v or len(set(v)) != len(v) or min(v) < 0):
             raise ValueError("must list distinct non-negative integers")
         return v
 
+    @field_validator("scenarios")
+    @classmethod
+    def _distinct_scenarios(cls, v: list[str]) -> list[str]:
+        twice = _repeated(v)
+        if twice:
+            raise ValueError(f"scenario {twice!r} is listed twice")
+        return v
+
+    @field_validator("solvers")
+    @classmethod
+    def _distinct_solver_labels(cls, v: list[SolverSpec]) -> list[SolverSpec]:
+        twice = _repeated([s.display for s in v])
+        if twice:
+            raise ValueError(f"two backends are labelled {twice!r}; give each a distinct "
+                             "'label'")
+        return v
+
+    @property
+    def n_runs(self) -> int:
+        """How many runs :func:`expand` gives, without expanding."""
+        n_seeds = self.seeds if isinstance(self.seeds, int) else len(self.seeds)
+        return len(self.scenarios) * len(self.solvers) * n_seeds
+
     @property
     def seed_list(self) -> list[int]:
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
+
+
+def _repeated(items: list[str]) -> str | None:
+    """The first item that occurs more than once, if any."""
+    seen: set[str] = set()
+    for item in items:
+        if item in seen:
+            return item
+        seen.add(item)
+    return None
 
 
 @dataclass(frozen=True)
@@ -125,6 +171,9 @@ class RunSpec:
     reference: tuple[str, dict[str, Any]] | None = None
     solve_time_limit: float | None = None
     run_time_limit: float | None = None
+    #: what the run depends on beyond its configuration (file contents, package
+    #: version, the formulation's fingerprint); filled in by :mod:`mpcbench.preflight`
+    inputs: dict[str, Any] | None = None
 
     @property
     def config(self) -> dict[str, Any]:
@@ -146,8 +195,10 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """File-safe id; the hash makes runs of different configurations distinct."""
-        digest = hashlib.sha256(json.dumps(self.config, sort_keys=True, default=str).encode())
+        """File-safe id; the hash makes runs of different configurations and inputs distinct."""
+        material = self.config if self.inputs is None else {**self.config,
+                                                           "inputs": self.inputs}
+        digest = hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode())
         base = f"{self.scenario}__{self.solver_label}__seed{self.seed}"
         return re.sub(r"[^A-Za-z0-9_.=-]+", "-", base) + "__" + digest.hexdigest()[:10]
 
@@ -182,6 +233,14 @@ def apply_option_assignments(solvers: dict[str, dict[str, Any]],
     return out
 
 
+def with_overrides(study: StudySpec, updates: dict[str, Any],
+                   source: str = "command line") -> StudySpec:
+    """``study`` with ``updates`` applied, validated like a study file."""
+    if not updates:
+        return study
+    return parse_study({**study.model_dump(exclude_unset=True), **updates}, source=source)
+
+
 def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
     """Validate a study given as a dict; raises :class:`ConfigError` naming the field."""
     if not isinstance(data, dict):
@@ -195,12 +254,16 @@ def parse_study(data: dict[str, Any], source: str = "study") -> StudySpec:
 def load_study(path: str | Path) -> StudySpec:
     """Read and validate a study file."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError(f"study file {path} does not exist")
+    if not path.is_file():
+        raise ConfigError(f"study file {path} is not a file")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"study file {path}: cannot read it ({exc.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+        raise ConfigError(f"{path}: not valid TOML ({one_line(exc)})") from None
     return parse_study(data, source=str(path))
 
 

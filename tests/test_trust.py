@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from mpcbench.cli import EXIT_RUNS_FAILED, main
 from mpcbench.results import ResultsStore
 
@@ -95,3 +97,105 @@ def test_a_setup_error_of_one_backend_fails_its_runs_only(tmp_path, capsys):
     assert any("__bad__" in line and "ConfigError: " in line and "preset" in line
                for line in err)
     assert len(ResultsStore(out).run_ids()) == 1
+
+
+CANAL = """
+name = "c"
+scenarios = ["none"]
+seeds = 1
+duration = 3.0
+executor = "serial"
+"""
+
+#: (study text, what the one error line must name)
+MALFORMED_STUDIES = [
+    (TINY.replace("seeds = 1", "seeds = true"), "seeds"),
+    (TINY.replace("seeds = 1", 'seeds = "1"'), "seeds"),
+    (TINY.replace("seeds = 1", "seeds = 2.0"), "seeds"),
+    (TINY.replace("seeds = 1", "seeds = [1.5]"), "seeds"),
+    (TINY.replace("seeds = 1", "seeds = [0, true]"), "seeds"),
+    (TINY.replace("duration = 3.0", 'duration = "3"'), "duration"),
+    (TINY.replace("duration = 3.0", "duration = true"), "duration"),
+    (TINY.replace("duration = 3.0", "duration = nan"), "duration"),
+    (TINY.replace("duration = 3.0", "duration = 0.5"), "duration"),
+    (TINY + "workers = 2.0\n", "workers"),
+    (TINY + "workers = true\n", "workers"),
+    (TINY + "reference_every = 1.5\n", "reference_every"),
+    (TINY + 'run_time_limit = "10"\n', "run_time_limit"),
+    (TINY + "solve_time_limit = inf\n", "solve_time_limit"),
+    (TINY + 'name = "again"\n', "not valid TOML"),
+    (TINY.replace('["sensing"]', '["sensing", "sensing"]'), "scenarios"),
+    (TINY + '[[solvers]]\nname = "sqp-rti:osqp"\n[[solvers]]\nname = "sqp-rti:osqp"\n',
+     "solvers"),
+    (TINY + '[[solvers]]\nname = "sqp-rti:osqp"\nsolve_time_limit = true\n',
+     "solvers.0.solve_time_limit"),
+    (TINY + "[open_loop]\ninstances = 2.0\n", "open_loop.instances"),
+    (TINY + "[formulation_options]\nnetwork = '1d'\n", "network"),
+    (TINY + "[formulation_options]\nsettings = { theta = 'high' }\n", "theta"),
+    (CANAL + "[formulation_options]\nnetwrok = '1d'\n", "netwrok"),
+    (CANAL + "[formulation_options]\nnetwork = 'nowhere.toml'\n", "nowhere.toml"),
+    (CANAL + "[formulation_options]\nsettings = { N = 20000 }\n", "horizon N"),
+    (TINY.replace("seeds = 1", "seeds = 20000"), "20,000 runs"),
+    (TINY.replace("duration = 3.0", "duration = 2e6"), "steps per run"),
+]
+
+
+def _assert_one_line_error(code: int, err: str, field: str, out: Path) -> None:
+    lines = _lines(err)
+    assert code == 2
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("mpcbench: error:") and field in lines[0]
+    assert not out.exists(), "nothing is written for invalid input"
+
+
+@pytest.mark.parametrize(("text", "field"), MALFORMED_STUDIES)
+def test_malformed_study_is_refused_up_front_in_one_line(tmp_path, capsys, text, field):
+    study = tmp_path / "bad.toml"
+    study.write_text(text)
+    out = tmp_path / "res"
+    code = _run(study, out)
+    _assert_one_line_error(code, capsys.readouterr().err, field, out)
+
+
+@pytest.mark.parametrize(("args", "field"), [
+    (["--duration", "nan"], "duration"),
+    (["--duration", "inf"], "duration"),
+    (["--duration", "-5"], "duration"),
+    (["--duration", "0"], "duration"),
+    (["--duration", "0.2"], "duration"),
+    (["--duration", "abc"], "--duration"),
+    (["--workers", "-1"], "workers"),
+    (["--workers", "0"], "workers"),
+    (["--seeds", "0"], "seeds"),
+    (["--seeds", "1.5"], "--seeds"),
+    (["--solver", "sqp-rti:osqp", "--solver", "sqp-rti:osqp"], "solvers"),
+    (["--solver", "warp:drive"], "warp"),
+    (["--network", "1d"], "network"),
+    (["--executor", "gpu"], "--executor"),
+    (["--option", "nobody.tol=1"], "--option"),
+])
+def test_malformed_overrides_are_validated_like_the_study(tmp_path, capsys, args, field):
+    out = tmp_path / "res"
+    code = _run(_study(tmp_path, [GOOD]), out, *args)
+    _assert_one_line_error(code, capsys.readouterr().err, field, out)
+
+
+def test_non_utf8_network_file_is_refused_naming_it(tmp_path, capsys):
+    net = tmp_path / "latin.toml"
+    net.write_bytes(b'name = "caf\xe9"\n')
+    study = tmp_path / "c.toml"
+    study.write_text(CANAL + f"[formulation_options]\nnetwork = '{net}'\n")
+    out = tmp_path / "res"
+    code = _run(study, out)
+    _assert_one_line_error(code, capsys.readouterr().err, "latin.toml", out)
+
+
+def test_size_limits_are_module_constants_and_force_passes_them(tmp_path, capsys,
+                                                                monkeypatch):
+    from mpcbench import preflight
+
+    monkeypatch.setattr(preflight, "MAX_STEPS_PER_RUN", 2)
+    study, out = _study(tmp_path, [GOOD]), tmp_path / "res"
+    code = _run(study, out)
+    _assert_one_line_error(code, capsys.readouterr().err, "up to 3 steps per run", out)
+    assert _run(study, out, "--force") == 0
