@@ -16,6 +16,7 @@ from typing import Any
 
 from mpcbench import registry
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
+from mpcbench.inputs import run_inputs
 from mpcbench.study import RunSpec
 
 #: most runs in one study without ``--force``
@@ -86,7 +87,8 @@ def _check_size(runs: list[RunSpec], facts: dict[str, ProblemFacts]) -> None:
 
 
 def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
-    """``runs`` checked and completed: every distinct problem built once, durations filled.
+    """``runs`` checked and completed: every distinct problem built once, durations and
+    :mod:`inputs <mpcbench.inputs>` (file hashes, version, fingerprint) filled in.
 
     Raises :class:`ConfigError` (one line naming the scenario or field) when a problem
     cannot be built, a duration is shorter than the sampling time, or, unless
@@ -95,12 +97,14 @@ def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
     if all(r.duration is not None and r.inputs is not None for r in runs):
         return runs
     forms: dict[str, Any] = {}
+    inputs: dict[str, dict[str, Any]] = {}
     facts: dict[str, ProblemFacts] = {}
     out = []
     for run in runs:
         okey, pkey = options_key(run.formulation, run.formulation_options), run.group_key[0]
         if okey not in forms:
             forms[okey] = _formulation(run)
+            inputs[okey] = run_inputs(forms[okey], run.formulation, run.formulation_options)
         if pkey not in facts:
             facts[pkey] = _facts(forms[okey], run)
         fact = facts[pkey]
@@ -108,7 +112,7 @@ def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
         if duration < fact.sampling_time:
             raise ConfigError(f"duration {duration:g} s of scenario {run.scenario!r} is "
                               f"shorter than its sampling time {fact.sampling_time:g} s")
-        out.append(replace(run, duration=duration))
+        out.append(replace(run, duration=duration, inputs=inputs[okey]))
     if out and not force:
         _check_size(out, facts)
     return out

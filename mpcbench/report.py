@@ -171,9 +171,11 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
 def check_consistent(store: ResultsStore) -> None:
     """Refuse to merge runs whose configurations differ beyond scenario, solver and seed.
 
-    Runs of one formulation must share formulation options, duration and the
-    package versions they ran with; otherwise the averages would mix
-    incomparable experiments. Raises :class:`ConfigError` naming what differs.
+    Runs of one formulation must share formulation options, the contents of the
+    files those name (``input_files``: their SHA-256), the formulation's
+    fingerprint, duration and the package versions they ran with; otherwise the
+    averages would mix incomparable experiments. Raises :class:`ConfigError` naming
+    what differs.
     """
     seen: dict[str, tuple[str, dict]] = {}
     for rid in store.run_ids():
@@ -181,7 +183,10 @@ def check_consistent(store: ResultsStore) -> None:
         cfg = meta.get("config", {})
         key = cfg.get("formulation", "?") + ":" + json.dumps(
             cfg.get("formulation_options", {}).get("network", ""))
+        inputs = meta.get("inputs") or {}
         ident = {"formulation_options": cfg.get("formulation_options"),
+                 "input_files": inputs.get("files"),
+                 "formulation_fingerprint": inputs.get("fingerprint"),
                  "duration": cfg.get("duration"),
                  "reference_every": cfg.get("reference_every", 0),
                  "packages": meta.get("provenance", {}).get("packages")}

@@ -114,7 +114,8 @@ def execute_run(run: RunSpec, store_root: str,
                           problem.sampling_time)
     metrics["wall_time"] = wall
     metrics["truncated"] = bool(trace.attrs.get("truncated", False))
-    meta = {"config": run.config, "metrics": metrics, "provenance": provenance(),
+    meta = {"config": run.config, "inputs": run.inputs, "metrics": metrics,
+            "provenance": provenance(),
             "problem": {k: v for k, v in problem.info.items()},
             "state_names": list(problem.ocp.state_names),
             "input_names": list(problem.ocp.input_names),

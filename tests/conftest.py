@@ -22,3 +22,17 @@ def small_2sa_2d():
     """2D canal, two sensing-and-actuating robots, a short horizon."""
     problem = CanalFormulation("2d", settings=SMALL).build("2SA")
     return problem, Transcription(problem.ocp)
+
+
+@pytest.fixture
+def two_pool_network(tmp_path):
+    """A user network file: two pools on a line, fed from outside, draining outside."""
+    net = tmp_path / "two.toml"
+    net.write_text(
+        'name = "two"\ndimension = 1\nrobot_starts = [[0.0, 0.0]]\n'
+        '[[pools]]\nname = "A"\nposition = [0.0, 0.0]\n'
+        '[[pools]]\nname = "B"\nposition = [3.0, 0.0]\n'
+        '[[gates]]\nname = "in"\nfrom = "outside"\nto = "A"\n'
+        '[[gates]]\nname = "ab"\nfrom = "A"\nto = "B"\n'
+        '[[gates]]\nname = "out"\nfrom = "B"\nto = "outside"\n')
+    return net

@@ -134,15 +134,8 @@ def test_report_refuses_to_merge_different_configurations(tmp_path, capsys):
     assert main(["report", str(out), "--no-figures", "--allow-mixed"]) == 0
 
 
-def test_user_network_file_from_the_command_line(tmp_path, capsys):
-    net = tmp_path / "two.toml"
-    net.write_text(
-        'name = "two"\ndimension = 1\nrobot_starts = [[0.0, 0.0]]\n'
-        '[[pools]]\nname = "A"\nposition = [0.0, 0.0]\n'
-        '[[pools]]\nname = "B"\nposition = [3.0, 0.0]\n'
-        '[[gates]]\nname = "in"\nfrom = "outside"\nto = "A"\n'
-        '[[gates]]\nname = "ab"\nfrom = "A"\nto = "B"\n'
-        '[[gates]]\nname = "out"\nfrom = "B"\nto = "outside"\n')
+def test_user_network_file_from_the_command_line(tmp_path, capsys, two_pool_network):
+    net = two_pool_network
     study = tmp_path / "tiny.toml"
     study.write_text(TINY.replace('["1S", "none"]', '["1S"]').replace("seeds = 2", "seeds = 1"))
     out = tmp_path / "res"

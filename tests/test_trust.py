@@ -199,3 +199,47 @@ def test_size_limits_are_module_constants_and_force_passes_them(tmp_path, capsys
     code = _run(study, out)
     _assert_one_line_error(code, capsys.readouterr().err, "up to 3 steps per run", out)
     assert _run(study, out, "--force") == 0
+
+
+def test_an_edited_network_file_means_new_runs_and_report_refuses_the_mix(
+        tmp_path, capsys, two_pool_network):
+    net = two_pool_network
+    study = tmp_path / "c.toml"
+    study.write_text(CANAL + f"[formulation_options]\nnetwork = '{net}'\nsettings = {{ N = 6 }}\n"
+                     '[[solvers]]\nname = "sqp-rti:osqp"\n')
+    out = tmp_path / "res"
+    assert _run(study, out) == 0
+    first = ResultsStore(out).run_ids()
+    assert _run(study, out) == 0 and ResultsStore(out).run_ids() == first  # unchanged: kept
+    net.write_text(net.read_text().replace("[3.0, 0.0]", "[4.0, 0.0]"))
+    capsys.readouterr()
+    assert _run(study, out) == 2  # the new run is made, then the report refuses the mix
+    ids = ResultsStore(out).run_ids()
+    assert len(ids) == 2 and set(first) < set(ids)
+    err = _lines(capsys.readouterr().err)[-1]
+    assert "differ in input_files" in err and "--allow-mixed" in err
+    assert main(["report", str(out), "--no-figures"]) == 2
+    assert main(["report", str(out), "--no-figures", "--allow-mixed"]) == 0
+    meta = ResultsStore(out).meta(ids[0])
+    assert meta["config"]["formulation_options"]["network"] == str(net)  # path for display
+    assert set(meta["inputs"]["files"]) == {"formulation_options.network"}
+
+
+def test_the_formulation_fingerprint_enters_the_run_id(monkeypatch):
+    from formulations.tanks import TanksFormulation
+    from mpcbench.errors import ConfigError
+    from mpcbench.preflight import prepare
+    from mpcbench.study import expand, parse_study
+
+    study = parse_study({"name": "f", "formulation": "tanks", "scenarios": ["sensing"],
+                         "seeds": 1, "duration": 3.0})
+    plain = prepare(expand(study))[0]
+    assert plain.inputs["mpcbench"] and plain.inputs["files"] == {}
+    monkeypatch.setattr(TanksFormulation, "fingerprint", lambda self: {"theta": 0.1},
+                        raising=False)
+    printed = prepare(expand(study))[0]
+    assert printed.inputs["fingerprint"] == {"theta": 0.1}
+    assert printed.run_id != plain.run_id
+    monkeypatch.setattr(TanksFormulation, "fingerprint", lambda self: {"x": object()})
+    with pytest.raises(ConfigError, match="fingerprint"):
+        prepare(expand(study))
