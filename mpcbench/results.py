@@ -3,18 +3,23 @@
 Layout of a results folder::
 
     runs/<run_id>.parquet   step trace; the run's configuration and summary metrics
-                            are stored in the file's schema metadata
+                            are stored in the file's schema metadata, with a checksum
+    runs/corrupt/           run files that failed their check, moved aside (never deleted)
     summary.parquet         one row per finished run (rebuilt from the run files)
 
 A run file appears only complete (temporary file + ``os.replace``), so a study
 killed at any moment leaves finished runs intact, and re-running it skips them.
+Every run file is checked (:mod:`mpcbench.integrity`) before it counts as finished:
+a truncated, foreign or altered one is named in one line on stderr, moved to
+``runs/corrupt/`` and counts as unfinished, so a resumed study runs it again.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
+import shutil
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,38 +27,73 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-META_KEY = b"mpcbench"
+from mpcbench import atomic
+from mpcbench.integrity import META_KEY, CorruptRunError, check_run_file, with_checksum
+
+__all__ = ["META_KEY", "ResultsStore"]
+
+
+def _to_stderr(line: str) -> None:
+    print(line, file=sys.stderr)
 
 
 class ResultsStore:
-    def __init__(self, root: str | Path):
+    """A results folder; ``notify`` gets the one-line notice of each corrupt file."""
+
+    def __init__(self, root: str | Path, notify: Callable[[str], None] = _to_stderr):
         self.root = Path(root)
         self.runs_dir = self.root / "runs"
         self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self.notify = notify
+        self._checked: dict[Path, tuple[int, int]] = {}  # file -> (mtime, size) when good
 
     def path(self, run_id: str) -> Path:
         return self.runs_dir / f"{run_id}.parquet"
 
     def has(self, run_id: str) -> bool:
-        return self.path(run_id).exists()
+        """Whether the run is finished: its file exists and passes its check."""
+        return self._verified(self.path(run_id))
+
+    def _verified(self, path: Path) -> bool:
+        try:
+            stat = path.stat()
+        except FileNotFoundError:
+            return False
+        if self._checked.get(path) == (stat.st_mtime_ns, stat.st_size):
+            return True
+        try:
+            check_run_file(path)
+        except CorruptRunError as exc:
+            self.quarantine(path, str(exc))
+            return False
+        self._checked[path] = (stat.st_mtime_ns, stat.st_size)
+        return True
+
+    def quarantine(self, path: Path, reason: str) -> Path:
+        """Move a bad run file to ``runs/corrupt/`` (a free name there) and say so."""
+        corrupt = self.runs_dir / "corrupt"
+        corrupt.mkdir(exist_ok=True)
+        target, n = corrupt / path.name, 0
+        while target.exists():
+            n += 1
+            target = corrupt / f"{path.name}.{n}"
+        shutil.move(path, target)
+        self._checked.pop(path, None)
+        self.notify(f"mpcbench: run file {path} is corrupt ({reason}); moved to {target}, "
+                    "it counts as unfinished")
+        return target
 
     def write(self, run_id: str, trace: pd.DataFrame, meta: dict[str, Any]) -> Path:
         table = pa.Table.from_pandas(trace, preserve_index=False)
-        md = dict(table.schema.metadata or {})
-        md[META_KEY] = json.dumps(meta, default=_json_default).encode()
-        table = table.replace_schema_metadata(md)
-        fd, tmp = tempfile.mkstemp(dir=self.runs_dir, suffix=".tmp")
-        os.close(fd)
-        try:
+        table = with_checksum(table, json.dumps(meta, default=_json_default).encode())
+        with atomic.atomic_path(self.path(run_id)) as tmp:
             pq.write_table(table, tmp)
-            os.replace(tmp, self.path(run_id))
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         return self.path(run_id)
 
     def run_ids(self) -> list[str]:
-        return sorted(p.stem for p in self.runs_dir.glob("*.parquet"))
+        """Ids of the finished runs; files that fail their check are moved aside."""
+        return sorted(p.stem for p in sorted(self.runs_dir.glob("*.parquet"))
+                      if self._verified(p))
 
     def meta(self, run_id: str) -> dict[str, Any]:
         md = pq.read_schema(self.path(run_id)).metadata or {}
@@ -74,10 +114,10 @@ class ResultsStore:
     def write_summary(self) -> pd.DataFrame:
         df = self.summary()
         if not df.empty:
-            tmp = self.root / "summary.parquet.tmp"
-            df.drop(columns=[c for c in df.columns if df[c].dtype == object
-                             and df[c].map(lambda v: isinstance(v, dict)).any()]).to_parquet(tmp)
-            os.replace(tmp, self.root / "summary.parquet")
+            with atomic.atomic_path(self.root / "summary.parquet") as tmp:
+                df.drop(columns=[c for c in df.columns if df[c].dtype == object
+                                 and df[c].map(lambda v: isinstance(v, dict)).any()]
+                        ).to_parquet(tmp)
         return df
 
 

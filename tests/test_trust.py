@@ -4,6 +4,7 @@ run files, one study per results folder, signals and dead workers."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -243,3 +244,98 @@ def test_the_formulation_fingerprint_enters_the_run_id(monkeypatch):
     monkeypatch.setattr(TanksFormulation, "fingerprint", lambda self: {"x": object()})
     with pytest.raises(ConfigError, match="fingerprint"):
         prepare(expand(study))
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _garbage(path: Path) -> None:
+    path.write_bytes(b"PAR1" + bytes(range(256)) * 8 + b"PAR1")
+
+
+def _empty(path: Path) -> None:
+    path.write_bytes(b"")
+
+
+def _flip_a_data_byte(path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    chunk = pq.ParquetFile(path).metadata.row_group(0).column(0)
+    offset = chunk.data_page_offset + chunk.total_compressed_size - 3
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def _foreign(path: Path) -> None:
+    import pandas as pd
+
+    pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(path)
+
+
+def _edited_metrics(path: Path) -> None:
+    """A run file rewritten by hand with a better cost: valid Parquet, wrong checksum."""
+    import pyarrow.parquet as pq
+
+    from mpcbench.results import META_KEY
+
+    table = pq.read_table(path)
+    md = dict(table.schema.metadata)
+    meta = json.loads(md[META_KEY])
+    meta["metrics"]["closed_loop_cost"] = 0.0
+    md[META_KEY] = json.dumps(meta).encode()
+    pq.write_table(table.replace_schema_metadata(md), path)
+
+
+CORRUPTIONS = [_truncate, _garbage, _empty, _flip_a_data_byte, _foreign, _edited_metrics]
+
+
+@pytest.fixture(scope="module")
+def finished_study(tmp_path_factory):
+    """A finished tiny study of three runs: (study file, results folder)."""
+    root = tmp_path_factory.mktemp("finished")
+    study = _study(root, [GOOD]).rename(root / "three.toml")
+    study.write_text(study.read_text().replace("seeds = 1", "seeds = 3"))
+    out = root / "res"
+    assert _run(study, out) == 0
+    return study, out
+
+
+def _copy(finished_study: tuple[Path, Path], tmp_path: Path,
+          corrupt: Callable[[Path], None], which: int) -> tuple[Path, Path, Path]:
+    """A copy of the finished study's results with run file ``which`` corrupted."""
+    import shutil
+
+    study, done = finished_study
+    out = tmp_path / "res"
+    shutil.copytree(done, out)
+    victim = sorted((out / "runs").glob("*.parquet"))[which]
+    corrupt(victim)
+    return study, out, victim
+
+
+@pytest.mark.parametrize("corrupt", CORRUPTIONS, ids=lambda f: f.__name__.strip("_"))
+def test_a_corrupt_run_file_is_named_moved_aside_and_run_again(tmp_path, capsys,
+                                                                finished_study, corrupt):
+    study, out, victim = _copy(finished_study, tmp_path, corrupt, 1)
+    capsys.readouterr()
+    assert main(["report", str(out), "--no-figures"]) == 0  # skips it, does not crash
+    err = _lines(capsys.readouterr().err)
+    assert len(err) == 1 and victim.name in err[0] and "corrupt" in err[0]
+    moved = out / "runs" / "corrupt" / victim.name
+    assert moved.exists() and not victim.exists()
+    assert _run(study, out) == 0  # the resumed study runs it again
+    assert victim.read_bytes() != b"" and len(ResultsStore(out).run_ids()) == 3
+    assert moved.exists()  # never deleted
+
+
+def test_a_corrupt_file_found_on_resume_is_named_once_and_rerun(tmp_path, capsys,
+                                                                finished_study):
+    study, out, victim = _copy(finished_study, tmp_path, _truncate, 0)
+    capsys.readouterr()
+    assert _run(study, out) == 0
+    notices = [line for line in _lines(capsys.readouterr().err)
+               if line.startswith("mpcbench: run file")]
+    assert len(notices) == 1 and victim.name in notices[0]
+    assert ResultsStore(out).has(victim.stem)
