@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from mpcbench import interrupt, registry
 from mpcbench.errors import MpcbenchError, one_line
+from mpcbench.lock import folder_lock
 from mpcbench.preflight import check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
@@ -56,14 +57,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         registry.solver(run.solver)
     runs = prepare(runs, force=args.force)
     store = ResultsStore(output)
-    executor = args.executor or study.executor
-    print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
-    outcome = execute(runs, store, executor=executor, workers=study.workers,
-                      show_progress=not args.quiet, address=args.address or study.address)
-    if outcome.finished:
-        write_report(output, figures=not args.no_figures)
-        print(tables_markdown(store))
-        print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    with folder_lock(output, wait=args.wait):
+        executor = args.executor or study.executor
+        print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
+        outcome = execute(runs, store, executor=executor, workers=study.workers,
+                          show_progress=not args.quiet,
+                          address=args.address or study.address)
+        if outcome.finished:
+            write_report(output, figures=not args.no_figures)
+            print(tables_markdown(store))
+            print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
+                  file=sys.stderr)
     if outcome.failed:
         print(f"mpcbench: {len(outcome.failed)} of {outcome.requested} run(s) failed "
               f"(listed in {output / 'failed_runs.json'})", file=sys.stderr)
@@ -218,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="change one backend option, e.g. sqp-rti:osqp.preset=mpc")
     run.add_argument("--force", action="store_true",
                      help="run a study above the size limits (runs, steps per run, horizon)")
+    run.add_argument("--wait", action="store_true",
+                     help="if another study holds the results folder, wait for it to finish "
+                     "(default: exit 2)")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)

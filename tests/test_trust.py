@@ -4,6 +4,9 @@ run files, one study per results folder, signals and dead workers."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -339,3 +342,35 @@ def test_a_corrupt_file_found_on_resume_is_named_once_and_rerun(tmp_path, capsys
                if line.startswith("mpcbench: run file")]
     assert len(notices) == 1 and victim.name in notices[0]
     assert ResultsStore(out).has(victim.stem)
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "mpcbench.cli", *args]
+
+
+def _env() -> dict[str, str]:
+    """The environment of a CLI subprocess: this checkout first on the path."""
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def test_a_second_study_on_a_held_folder_exits_2_or_waits(tmp_path, capsys):
+    from mpcbench.lock import folder_lock
+
+    study, out = _study(tmp_path, [GOOD]), tmp_path / "res"
+    out.mkdir()
+    with folder_lock(out):
+        assert _run(study, out) == 2
+        err = _lines(capsys.readouterr().err)
+        assert len(err) == 1 and "in use by another study" in err[0] and "--wait" in err[0]
+        proc = subprocess.Popen(_cli("run", str(study), "-o", str(out), "-q", "--no-figures",
+                                     "--wait"), env=_env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(timeout=5)  # it cannot finish while the folder is held
+        assert not list((out / "runs").glob("*.parquet"))
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert len(ResultsStore(out).run_ids()) == 1
