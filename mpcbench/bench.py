@@ -303,13 +303,22 @@ def save(result: dict[str, Any], path: str | Path) -> None:
 
 
 def load(path: str | Path) -> dict[str, Any]:
+    """A baseline written by :func:`save`; :class:`ConfigError` (one line) if it is not one."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"baseline {p} does not exist (write one with --save-baseline)")
     try:
-        return json.loads(p.read_text())
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"baseline {p}: cannot read it ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"baseline {p} is not UTF-8 text") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"baseline {p} is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("metrics"), dict):
+        raise ConfigError(f"baseline {p} is not a bench result (a JSON object with "
+                          "'suite', 'version' and 'metrics'; write one with --save-baseline)")
+    return data
 
 
 __all__ = ["SUITES", "Suite", "Tolerances", "compare", "run_suite", "save", "load",

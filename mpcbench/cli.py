@@ -25,7 +25,8 @@ from tqdm import tqdm
 from mpcbench import interrupt, registry
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
-from mpcbench.preflight import check_run_count, prepare
+from mpcbench.paths import check_output_dir, check_output_file
+from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
@@ -50,7 +51,8 @@ mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
 def _cmd_run(args: argparse.Namespace) -> int:
     study = load_study(args.study) if args.study else builtin_study("quick")
     study = with_overrides(study, _run_overrides(study, args))
-    output = Path(args.output or study.output or f"results/{study.name}")
+    output = check_output_dir(args.output or study.output or f"results/{study.name}",
+                              "results folder")
     check_run_count(study.n_runs, force=args.force)
     runs = expand(study)
     for run in runs:  # fail early, before any work, on unknown names
@@ -101,12 +103,14 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     if args.instances:
         spec = spec.model_copy(update={"instances": args.instances})
     preset = openloop.PRESETS[args.preset or spec.preset]
-    output = Path(args.output or f"{study.output or 'results/' + study.name}-openloop")
-    output.mkdir(parents=True, exist_ok=True)
+    output = check_output_dir(args.output or
+                              f"{study.output or 'results/' + study.name}-openloop")
     solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers]
     for name, _, _ in solvers:
         registry.solver(name)
-    form = registry.formulation(study.formulation, **study.formulation_options)
+    prepare(expand(study), force=True)  # every scenario builds: one-line errors, no work
+    form = build_formulation(study.formulation, study.formulation_options)
+    output.mkdir(parents=True, exist_ok=True)
     print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
     test_set = openloop.sample_instances(form, study.scenarios, spec.instances, spec.every,
                                          spec.seed)
@@ -138,10 +142,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             + ", ".join(bench.SUITES))
     parts = tuple(args.part) if args.part else bench.PARTS
     baseline = bench.load(args.compare) if args.compare else None
+    out = check_output_dir(args.output)  # before the suite runs: its results must land
+    if args.save_baseline:
+        check_output_file(args.save_baseline, "baseline file")
     suite = bench.with_options(bench.SUITES[args.suite], args.option or [])
     with tqdm(desc=f"bench {args.suite}", unit=" runs", disable=args.quiet) as bar:
         result = bench.run_suite(suite, parts, progress=bar.update)
-    out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     bench.save(result, out / "bench.json")
     text = bench.markdown(result)
@@ -270,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except MpcbenchError as exc:
         print(f"mpcbench: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file system refusal the checks could not foresee
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"mpcbench: error: {where}{one_line(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mpcbench: interrupted; finished runs are saved, re-run to resume",

@@ -47,15 +47,16 @@ def options_key(formulation: str, options: dict[str, Any]) -> str:
     return json.dumps([formulation, options], sort_keys=True, default=str)
 
 
-def _formulation(run: RunSpec) -> Any:
+def build_formulation(name: str, options: dict[str, Any]) -> Any:
+    """Formulation ``name`` built with ``options``; any failure is a one-line ConfigError."""
     try:
-        return registry.formulation(run.formulation, **run.formulation_options)
+        return registry.formulation(name, **options)
     except MpcbenchError as exc:
         raise ConfigError(describe(exc)) from None
     except Exception as exc:  # noqa: BLE001 - any failure of a plugin becomes one line
-        options = json.dumps(run.formulation_options, sort_keys=True, default=str)
-        raise ConfigError(f"formulation {run.formulation!r} with formulation_options "
-                          f"{options}: {describe(exc)}") from None
+        shown = json.dumps(options, sort_keys=True, default=str)
+        raise ConfigError(f"formulation {name!r} with formulation_options {shown}: "
+                          f"{describe(exc)}") from None
 
 
 def _facts(form: Any, run: RunSpec) -> ProblemFacts:
@@ -103,7 +104,7 @@ def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
     for run in runs:
         okey, pkey = options_key(run.formulation, run.formulation_options), run.group_key[0]
         if okey not in forms:
-            forms[okey] = _formulation(run)
+            forms[okey] = build_formulation(run.formulation, run.formulation_options)
             inputs[okey] = run_inputs(forms[okey], run.formulation, run.formulation_options)
         if pkey not in facts:
             facts[pkey] = _facts(forms[okey], run)

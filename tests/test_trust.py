@@ -374,3 +374,100 @@ def test_a_second_study_on_a_held_folder_exits_2_or_waits(tmp_path, capsys):
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     assert len(ResultsStore(out).run_ids()) == 1
+
+
+@pytest.fixture
+def a_file(tmp_path) -> Path:
+    path = tmp_path / "taken"
+    path.write_text("not a folder")
+    return path
+
+
+def _cli_case(tmp_path: Path, kind: str, a_file: Path) -> list[str]:
+    """The arguments of one malformed command line of kind ``kind``."""
+    study = _study(tmp_path, [GOOD])
+    cases = {
+        "run -o file": ["run", str(study), "-o", str(a_file)],
+        "run -o below a file": ["run", str(study), "-o", str(a_file / "sub")],
+        "run study is a folder": ["run", str(tmp_path), "-o", str(tmp_path / "res")],
+        "run study not utf-8": ["run", _bytes(tmp_path, "l.toml", b"name = '\xff'"),
+                                "-o", str(tmp_path / "res")],
+        "openloop -o file": ["openloop", str(study), "-o", str(a_file)],
+        "bench -o file": ["bench", "-o", str(a_file)],
+        "bench --save-baseline folder": ["bench", "-o", str(tmp_path / "res"),
+                                         "--save-baseline", str(tmp_path)],
+        "bench --compare not utf-8": ["bench", "--compare", _bytes(tmp_path, "u.json", b"\xff{")],
+        "bench --compare list": ["bench", "--compare", _bytes(tmp_path, "l.json", b"[1, 2]")],
+        "bench --compare not json": ["bench", "--compare", _bytes(tmp_path, "j.json", b"{")],
+        "bench --compare missing": ["bench", "--compare", str(tmp_path / "nothing.json")],
+        "bench unknown suite": ["bench", "nosuch"],
+        "report on a file": ["report", str(a_file)],
+        "report on nothing": ["report", str(tmp_path / "res")],
+    }
+    return cases[kind]
+
+
+def _bytes(folder: Path, name: str, data: bytes) -> str:
+    """The path of a new file ``name`` in ``folder`` holding ``data``."""
+    (folder / name).write_bytes(data)
+    return str(folder / name)
+
+
+@pytest.mark.parametrize(("kind", "field"), [
+    ("run -o file", "is a file"), ("run -o below a file", "is a file"),
+    ("run study is a folder", "not a file"), ("run study not utf-8", "not valid TOML"),
+    ("openloop -o file", "is a file"), ("bench -o file", "is a file"),
+    ("bench --save-baseline folder", "baseline file"),
+    ("bench --compare not utf-8", "not UTF-8"), ("bench --compare list", "not a bench result"),
+    ("bench --compare not json", "not valid JSON"), ("bench --compare missing", "nothing.json"),
+    ("bench unknown suite", "nosuch"), ("report on a file", "not a results folder"),
+    ("report on nothing", "not a results folder"),
+])
+def test_every_cli_path_is_checked_in_one_line_before_work(tmp_path, capsys, monkeypatch,
+                                                           a_file, kind, field):
+    from mpcbench import bench, openloop
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the command started work before checking its paths")
+
+    monkeypatch.setattr(bench, "run_suite", must_not_run)
+    monkeypatch.setattr(openloop, "sample_instances", must_not_run)
+    code = main(_cli_case(tmp_path, kind, a_file))
+    _assert_one_line_error(code, capsys.readouterr().err, field, tmp_path / "res")
+
+
+def test_an_unwritable_results_folder_is_one_line(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "ro"
+    out.mkdir()
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if Path(p) == out
+                        else real(p, mode))
+    code = _run(_study(tmp_path, [GOOD]), out / "res")
+    _assert_one_line_error(code, capsys.readouterr().err, "cannot write", out / "res")
+
+
+def test_an_unreadable_study_file_is_one_line(tmp_path, capsys, monkeypatch):
+    study = _study(tmp_path, [GOOD])
+    real = Path.read_text
+
+    def refuse(self, *args, **kwargs):
+        if self == study:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "read_text", refuse)
+    code = _run(study, tmp_path / "res")
+    _assert_one_line_error(code, capsys.readouterr().err, "cannot read", tmp_path / "res")
+
+
+def test_multi_line_library_messages_are_folded(tmp_path, capsys, monkeypatch):
+    from mpcbench import registry
+    from mpcbench.errors import SolverUnavailableError
+
+    def broken(name):
+        raise SolverUnavailableError("setup failed:\n  line two\n  line three")
+
+    monkeypatch.setattr(registry, "solver", broken)
+    code = _run(_study(tmp_path, [GOOD]), tmp_path / "res")
+    _assert_one_line_error(code, capsys.readouterr().err, "setup failed: line two line three",
+                           tmp_path / "res")
