@@ -10,12 +10,14 @@ Exit codes:
 * 3: ``run``: some runs failed; each is listed on stderr as one line
   ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
   saying how many of how many failed (the list is also in ``failed_runs.json``);
-* 130: interrupted by Ctrl-C; finished runs are kept.
+* 130: interrupted by Ctrl-C, 143: terminated by SIGTERM; finished runs are kept
+  either way (one line on stderr says so).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -42,10 +44,12 @@ from mpcbench.study import (
 
 #: exit code of ``mpcbench run`` when some runs failed (the others are kept)
 EXIT_RUNS_FAILED = 3
+#: exit codes after Ctrl-C and after SIGTERM (128 + the signal number)
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
 EXIT_CODES = """exit codes: 0 every requested run finished; 2 invalid input (one line
 mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
 mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
-130 interrupted (finished runs are kept)."""
+130 interrupted by Ctrl-C, 143 by SIGTERM (finished runs are kept)."""
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -282,9 +286,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mpcbench: error: {where}{one_line(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("mpcbench: interrupted; finished runs are saved, re-run to resume",
-              file=sys.stderr)
-        return 130
+        terminated = interrupt.last_signal() == signal.SIGTERM
+        print(f"mpcbench: {'terminated' if terminated else 'interrupted'}; finished runs are "
+              "saved, re-run to resume", file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -1,10 +1,12 @@
-"""Ctrl-C that survives native solvers.
+"""Ctrl-C and SIGTERM that survive native solvers.
 
 CasADi's Ipopt interface notices a pending Ctrl-C itself, swallows the
 ``KeyboardInterrupt`` and reports a failed solve (``NonIpopt_Exception_Thrown``), so
-a study would run on. :func:`install` records every SIGINT in a flag as well;
-backends call :func:`check` after native code returns, which raises
-``KeyboardInterrupt`` again if one was swallowed.
+a study would run on. :func:`install` records every SIGINT and SIGTERM in a flag as
+well; backends call :func:`check` after native code returns, which raises
+``KeyboardInterrupt`` again if one was swallowed. SIGTERM (``kill``, a CI timeout,
+a batch scheduler) is handled exactly like Ctrl-C; :func:`last_signal` tells the
+two apart, for the exit code.
 """
 
 from __future__ import annotations
@@ -13,25 +15,37 @@ import signal
 import threading
 
 _requested = threading.Event()
+_last: list[int] = []
+
+#: the signals handled like Ctrl-C
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _handler(signum, frame):  # noqa: ARG001 - signal handler signature
+    _last[:] = [signum]
     _requested.set()
     raise KeyboardInterrupt
 
 
 def install() -> None:
-    """Record SIGINT (main thread only; elsewhere a no-op)."""
+    """Record SIGINT and SIGTERM (main thread only; elsewhere a no-op)."""
     if threading.current_thread() is threading.main_thread():
         _requested.clear()
-        signal.signal(signal.SIGINT, _handler)
+        _last.clear()
+        for sig in SIGNALS:
+            signal.signal(sig, _handler)
 
 
 def requested() -> bool:
     return _requested.is_set()
 
 
+def last_signal() -> int | None:
+    """The signal number of the latest interruption, if one came."""
+    return _last[0] if _last else None
+
+
 def check() -> None:
-    """Raise ``KeyboardInterrupt`` if a Ctrl-C arrived (and was swallowed) meanwhile."""
+    """Raise ``KeyboardInterrupt`` if a Ctrl-C or SIGTERM arrived (and was swallowed)."""
     if _requested.is_set():
         raise KeyboardInterrupt

@@ -3,20 +3,20 @@
 Each worker builds the problem and solver of a run itself (CasADi objects do not
 cross processes; compiled code comes from the on-disk cache) and keeps them for
 the next run of the same scenario and solver. Finished runs are skipped, so an
-interrupted study resumes where it stopped.
+interrupted study resumes where it stopped. The process pool itself (hang watch,
+retry of a dead worker's run, workers that end with their parent) is
+:mod:`mpcbench.pool`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -27,6 +27,7 @@ from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
+from mpcbench.pool import run_process_pool
 from mpcbench.preflight import prepare
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
@@ -64,33 +65,6 @@ def _prepared(run: RunSpec):
         _WORKER_CACHE.clear()  # keep one prepared problem per worker
         _WORKER_CACHE[key] = (problem, solver, transcription, reference)
     return _WORKER_CACHE[key]
-
-
-class _QueueProgress:
-    """Progress reporting from a worker process: simulated seconds, sent in batches."""
-
-    def __init__(self, queue: Any, every: int = 25):
-        self.queue, self.every, self.pending, self.count = queue, every, 0.0, 0
-
-    def __call__(self, seconds: float) -> None:
-        self.pending += seconds
-        self.count += 1
-        if self.count % self.every == 0:
-            self.flush()
-
-    def flush(self) -> None:
-        if self.pending:
-            self.queue.put(("progress", self.pending))
-            self.pending = 0.0
-
-
-def _execute_in_worker(run: RunSpec, store_root: str, queue: Any) -> tuple[str, int]:
-    queue.put(("start", run.run_id))  # the parent's hang watch starts now
-    progress = _QueueProgress(queue)
-    try:
-        return execute_run(run, store_root, progress=progress)
-    finally:
-        progress.flush()
 
 
 def execute_run(run: RunSpec, store_root: str,
@@ -209,7 +183,8 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
                 else:
                     finished(run, None)
         else:
-            _run_process_pool(todo, store, workers or os.cpu_count() or 1, bar, finished)
+            run_process_pool(execute_run, todo, str(store.root), workers or os.cpu_count() or 1,
+                             bar, finished)
     finally:
         bar.close()
         _record_failures(store, outcome.failed,
@@ -235,77 +210,6 @@ def _record_failures(store: ResultsStore, failures: dict[str, str],
         atomic.write_text(path, json.dumps(latest, indent=1))
     else:
         path.unlink(missing_ok=True)
-
-
-class HungRunError(RuntimeError):
-    """A run exceeded its wall-time budget inside a solver call and was killed."""
-
-
-def _hang_limit(run: RunSpec) -> float | None:
-    """Wall time after which a run counts as hung: 1.5 × its run limit + a grace.
-
-    The grace is 60 s (environment ``MPCBENCH_HANG_GRACE`` to change it).
-    """
-    if run.run_time_limit is None:
-        return None
-    return 1.5 * run.run_time_limit + float(os.environ.get("MPCBENCH_HANG_GRACE", "60"))
-
-
-def _run_process_pool(todo, store, workers, bar, finished) -> None:
-    """Runs on a process pool; a hung run is killed and the others go on.
-
-    The closed loop checks ``run_time_limit`` between steps; a solver that never
-    returns cannot be stopped from inside, so the parent watches each running
-    run and, past :func:`_hang_limit`, kills the pool, records the run as failed
-    and restarts the runs that were still in flight on a fresh pool.
-    """
-    remaining = list(todo)
-    while remaining:
-        remaining = _pool_round(remaining, store, workers, bar, finished)
-
-
-def _kill(pool) -> None:
-    for proc in list(getattr(pool, "_processes", {}).values()):
-        proc.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _pool_round(todo, store, workers, bar, finished) -> list[RunSpec]:
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        queue = manager.Queue()
-        pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
-                   for r in todo}
-        started: dict[str, float] = {}  # run id -> when a worker began it
-        try:
-            while pending:
-                ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    kind, value = queue.get()
-                    if kind == "start":
-                        started[value] = time.monotonic()
-                    else:
-                        bar.update(value)
-                for fut in ready:
-                    finished(pending.pop(fut), fut.exception())
-                now = time.monotonic()
-                for fut, run in pending.items():
-                    limit = _hang_limit(run)
-                    began = started.get(run.run_id)
-                    if limit is not None and began is not None and now - began > limit:
-                        _kill(pool)
-                        finished(run, HungRunError(
-                            f"no result after {now - began:.0f} s (run_time_limit "
-                            f"{run.run_time_limit:g} s): killed"))
-                        return [r for f, r in pending.items() if f is not fut]
-        except BaseException:
-            # Ctrl-C or a configuration error: stop now; runs in flight are lost,
-            # finished ones are on disk already
-            _kill(pool)
-            raise
-        pool.shutdown(wait=True)
-    return []
 
 
 def _run_dask(todo, store, workers, address, bar, finished) -> None:

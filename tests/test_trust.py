@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,11 +28,12 @@ executor = "serial"
 """
 
 
-def _study(tmp_path: Path, solvers: list[str], extra: str = "", name: str = "s.toml") -> Path:
-    """A tiny study file with ``solvers`` (TOML inline tables, e.g. ``name = "x"``)."""
+def _study(tmp_path: Path, solvers: list[str], extra: str = "", name: str = "s.toml",
+           executor: str = "serial") -> Path:
+    """A tiny study file with ``solvers`` (the TOML lines of each, e.g. ``name = "x"``)."""
     path = tmp_path / name
     blocks = "".join(f"\n[[solvers]]\n{s}\n" for s in solvers)
-    path.write_text(TINY + extra + blocks)
+    path.write_text(TINY.replace('"serial"', f'"{executor}"') + extra + blocks)
     return path
 
 
@@ -471,3 +474,70 @@ def test_multi_line_library_messages_are_folded(tmp_path, capsys, monkeypatch):
     code = _run(_study(tmp_path, [GOOD]), tmp_path / "res")
     _assert_one_line_error(code, capsys.readouterr().err, "setup failed: line two line three",
                            tmp_path / "res")
+
+
+def _wait_for(condition: Callable[[], bool], what: str, limit: float = 240.0) -> None:
+    """Poll ``condition`` until it holds; fail naming ``what`` if it never does."""
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, f"never happened: {what}"
+        time.sleep(0.05)
+
+
+HANG = 'name = "fault:hang"\noptions = { seconds = 1e6 }'
+
+
+def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
+    study = _study(tmp_path, ['name = "casadi:ipopt"', HANG])  # ipopt's run comes first
+    out = tmp_path / "res"
+    proc = subprocess.Popen(_cli("run", str(study), "-o", str(out), "-q", "--no-figures"),
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    _wait_for(lambda: len(list((out / "runs").glob("*.parquet"))) == 1, "the first run")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143
+    assert [line for line in _lines(err) if "terminated" in line] == [
+        "mpcbench: terminated; finished runs are saved, re-run to resume"]
+    assert "Traceback" not in err
+    ids = ResultsStore(out).run_ids()
+    assert len(ids) == 1 and "ipopt" in ids[0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
+def test_workers_end_with_the_main_process(tmp_path, sig):
+    import psutil
+
+    path = _study(tmp_path, [HANG], extra="workers = 2\n", executor="process")
+    path.write_text(path.read_text().replace("seeds = 1", "seeds = 2"))
+    proc = subprocess.Popen(_cli("run", str(path), "-o", str(tmp_path / "res"), "-q"),
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    main_proc = psutil.Process(proc.pid)
+
+    def workers() -> list[psutil.Process]:
+        return [p for p in main_proc.children(recursive=True)
+                if "spawn_main" in " ".join(p.cmdline())]
+
+    _wait_for(lambda: len(workers()) == 2, "two pool workers")
+    pids = workers()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    _wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+                              for p in pids), "the workers ending", limit=60)
+    assert "Traceback" not in err
+
+
+def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsys):
+    flaky = f'name = "fault:die"\nlabel = "flaky"\noptions = {{ once = "{tmp_path / "once"}" }}'
+    dead = 'name = "fault:die"\nlabel = "dead"'
+    study = _study(tmp_path, [GOOD, flaky, dead], extra="workers = 2\n", executor="process")
+    out = tmp_path / "res"
+    assert _run(study, out) == EXIT_RUNS_FAILED
+    err = _lines(capsys.readouterr().err)
+    failed = [line for line in err if line.startswith("mpcbench: run ")]
+    assert len(failed) == 1 and "__dead__" in failed[0] and "WorkerDiedError" in failed[0]
+    assert err[-1].startswith("mpcbench: 1 of 3 run(s) failed")
+    finished = ResultsStore(out).run_ids()
+    assert len(finished) == 2 and any("__flaky__" in r for r in finished)
