@@ -504,8 +504,8 @@ def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
     assert len(ids) == 1 and "ipopt" in ids[0]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
-def test_workers_end_with_the_main_process(tmp_path, sig):
+def test_workers_end_with_the_main_process(tmp_path):
+    """SIGKILL of the main process: no handler runs, the workers notice by themselves."""
     import psutil
 
     path = _study(tmp_path, [HANG], extra="workers = 2\n", executor="process")
@@ -521,23 +521,30 @@ def test_workers_end_with_the_main_process(tmp_path, sig):
 
     _wait_for(lambda: len(workers()) == 2, "two pool workers")
     pids = workers()
-    proc.send_signal(sig)
+    proc.send_signal(signal.SIGKILL)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    assert proc.returncode == -signal.SIGKILL
     _wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
                               for p in pids), "the workers ending", limit=60)
     assert "Traceback" not in err
 
 
-def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsys):
-    flaky = f'name = "fault:die"\nlabel = "flaky"\noptions = {{ once = "{tmp_path / "once"}" }}'
-    dead = 'name = "fault:die"\nlabel = "dead"'
-    study = _study(tmp_path, [GOOD, flaky, dead], extra="workers = 2\n", executor="process")
+@pytest.mark.parametrize("dies", ["once", "always"])
+def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsys, dies):
+    marker = tmp_path / "once"
+    once = f'\noptions = {{ once = "{marker}" }}' if dies == "once" else ""
+    study = _study(tmp_path, [GOOD, f'name = "fault:die"\nlabel = "die"{once}'],
+                   extra="workers = 2\n", executor="process")
     out = tmp_path / "res"
-    assert _run(study, out) == EXIT_RUNS_FAILED
+    code = _run(study, out)
     err = _lines(capsys.readouterr().err)
-    failed = [line for line in err if line.startswith("mpcbench: run ")]
-    assert len(failed) == 1 and "__dead__" in failed[0] and "WorkerDiedError" in failed[0]
-    assert err[-1].startswith("mpcbench: 1 of 3 run(s) failed")
+    assert any(line.startswith("mpcbench: a worker died running") for line in err)
     finished = ResultsStore(out).run_ids()
-    assert len(finished) == 2 and any("__flaky__" in r for r in finished)
+    assert any("osqp" in r for r in finished)  # the other run goes on
+    if dies == "once":  # the retry gets past the fault
+        assert code == 0 and len(finished) == 2
+    else:  # the retry alone on a fresh worker dies too: that run, and only it, fails
+        assert code == EXIT_RUNS_FAILED and len(finished) == 1
+        failed = [line for line in err if line.startswith("mpcbench: run ")]
+        assert len(failed) == 1 and "__die__" in failed[0] and "WorkerDiedError" in failed[0]
+        assert err[-1].startswith("mpcbench: 1 of 2 run(s) failed")
