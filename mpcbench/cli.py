@@ -64,11 +64,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     runs = prepare(runs, force=args.force)
     store = ResultsStore(output)
     with folder_lock(output, wait=args.wait):
-        executor = args.executor or study.executor
         print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
-        outcome = execute(runs, store, executor=executor, workers=study.workers,
-                          show_progress=not args.quiet,
-                          address=args.address or study.address)
+        outcome = execute(runs, store, executor=study.executor, workers=study.workers,
+                          show_progress=not args.quiet, address=study.address)
         if outcome.finished:
             write_report(output, figures=not args.no_figures)
             print(tables_markdown(store))
@@ -81,10 +79,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: study fields that ``mpcbench run`` options of the same name override
+_OVERRIDES = ("seeds", "duration", "workers", "executor", "address")
+
+
 def _run_overrides(study: StudySpec, args: argparse.Namespace) -> dict[str, Any]:
     """The study fields the command line changes, to validate like the study file's."""
-    updates: dict[str, Any] = {key: getattr(args, key) for key in ("seeds", "duration",
-                                                                   "workers")
+    updates: dict[str, Any] = {key: getattr(args, key) for key in _OVERRIDES
                                if getattr(args, key) is not None}
     if args.network is not None:
         updates["formulation_options"] = {**study.formulation_options,

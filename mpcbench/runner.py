@@ -28,10 +28,13 @@ from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
 from mpcbench.pool import run_process_pool
-from mpcbench.preflight import prepare
+from mpcbench.preflight import describe, prepare
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
 from mpcbench.transcription import Transcription
+
+#: seconds to wait for a dask scheduler given by its address
+DASK_CONNECT_TIMEOUT = 10
 
 _WORKER_CACHE: dict[tuple[str, str], tuple[Any, Any, Transcription]] = {}
 
@@ -139,7 +142,7 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
     ``runs`` go through :func:`mpcbench.preflight.prepare` first (without its size
     limits). A run that raises is reported on stderr (:func:`failure_line`) and recorded in
     ``failed_runs.json``; the others go on. A :class:`MpcbenchError` raised inside a
-    run aborts the study only when every remaining run uses the same solver
+    run aborts the study only when every run to do uses the same solver
     configuration (it would fail them all alike).
     """
     runs = prepare(runs, force=True)
@@ -219,7 +222,10 @@ def _run_dask(todo, store, workers, address, bar, finished) -> None:
         raise ConfigError("executor 'dask' needs dask.distributed: "
                           "pip install 'mpcbench[dask]'") from None
     if address:
-        client = Client(address)
+        try:
+            client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        except (OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"dask scheduler {address!r}: {describe(exc)}") from None
         cluster = None
     else:
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,

@@ -52,6 +52,9 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
+#: a dask scheduler address: [scheme://]host:port, the host possibly an [IPv6] one
+_ADDRESS = r"([A-Za-z][A-Za-z0-9+.-]*://)?(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):[0-9]+/?"
+
 #: shared by every model of a study file: unknown fields, NaN/inf and lax casts refused
 STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
@@ -115,6 +118,13 @@ class StudySpec(BaseModel):
             raise ValueError("must be a positive count or a list of integers")
         if isinstance(v, list) and (not v or len(set(v)) != len(v) or min(v) < 0):
             raise ValueError("must list distinct non-negative integers")
+        return v
+
+    @field_validator("address")
+    @classmethod
+    def _address(cls, v: str | None) -> str | None:
+        if v is not None and not re.fullmatch(_ADDRESS, v):
+            raise ValueError(f"{v!r} is not a scheduler address like tcp://HOST:PORT")
         return v
 
     @field_validator("scenarios")

@@ -129,6 +129,7 @@ MALFORMED_STUDIES = [
     (TINY + "workers = true\n", "workers"),
     (TINY + "reference_every = 1.5\n", "reference_every"),
     (TINY + 'run_time_limit = "10"\n', "run_time_limit"),
+    (TINY + 'address = "tcp://host:port"\n', "address"),
     (TINY + "solve_time_limit = inf\n", "solve_time_limit"),
     (TINY + 'name = "again"\n', "not valid TOML"),
     (TINY.replace('["sensing"]', '["sensing", "sensing"]'), "scenarios"),
@@ -179,6 +180,8 @@ def test_malformed_study_is_refused_up_front_in_one_line(tmp_path, capsys, text,
     (["--solver", "warp:drive"], "warp"),
     (["--network", "1d"], "network"),
     (["--executor", "gpu"], "--executor"),
+    (["--executor", "dask", "--address", "not an address"], "address"),
+    (["--executor", "dask", "--address", "tcp://host"], "address"),
     (["--option", "nobody.tol=1"], "--option"),
 ])
 def test_malformed_overrides_are_validated_like_the_study(tmp_path, capsys, args, field):
