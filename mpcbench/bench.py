@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from mpcbench import registry
+from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
 from mpcbench.metrics import run_metrics
@@ -299,7 +299,8 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def save(result: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps(result, indent=1, sort_keys=True, default=float))
+    """Write a result (or a baseline) as JSON, atomically."""
+    atomic.write_text(path, json.dumps(result, indent=1, sort_keys=True, default=float))
 
 
 def load(path: str | Path) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
-from mpcbench import interrupt, registry
+from mpcbench import atomic, interrupt, registry
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
 from mpcbench.paths import check_output_dir, check_output_file
@@ -122,7 +122,8 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     total = 2 * len(solvers) * sum(len(v[2]) for v in test_set.values())
     with tqdm(total=total, desc="open-loop solves", disable=args.quiet) as bar:
         df = openloop.benchmark(test_set, solvers, preset, progress=bar.update)
-    df.to_parquet(output / "openloop.parquet")
+    with atomic.atomic_path(output / "openloop.parquet") as tmp:
+        df.to_parquet(tmp)
     table = openloop.scores(df, preset)
     text = (f"# Open-loop benchmark: {study.name}, preset {preset.name}\n\n"
             f"Success = mpcbench's KKT check (stationarity ≤ {preset.stationarity:g}, "
@@ -134,7 +135,7 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
 
     fig = performance_profile_figure(df, output, preset.time_limit)
     text += f"\n![performance profile]({fig.name})\n"
-    (output / "openloop.md").write_text(text)
+    atomic.write_text(output / "openloop.md", text)
     print(text)
     return 0
 
@@ -162,7 +163,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         text += "\n## Against " + str(args.compare) + "\n\n" + cmp.markdown() + "\n"
         code = 1 if cmp.failed else 0
         text += "\nresult: " + ("REGRESSION" if code else "no regression") + "\n"
-    (out / "bench.md").write_text(text)
+    atomic.write_text(out / "bench.md", text)
     if args.save_baseline:
         bench.save(result, args.save_baseline)
     print(text)

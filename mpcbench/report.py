@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mpcbench import atomic
 from mpcbench.errors import ConfigError
 from mpcbench.results import ResultsStore
 from mpcbench.stats import mean_ci
@@ -215,5 +216,5 @@ def write_report(results_dir: str | Path, figures: bool = True,
         prov = store.meta(store.run_ids()[0]).get("provenance")
     if prov:
         text += "\n## Machine and versions\n\n```\n" + json.dumps(prov, indent=1) + "\n```\n"
-    (Path(results_dir) / "report.md").write_text(text)
+    atomic.write_text(Path(results_dir) / "report.md", text)
     return text

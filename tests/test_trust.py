@@ -452,16 +452,22 @@ def test_an_unwritable_results_folder_is_one_line(tmp_path, capsys, monkeypatch)
     _assert_one_line_error(code, capsys.readouterr().err, "cannot write", out / "res")
 
 
-def test_an_unreadable_study_file_is_one_line(tmp_path, capsys, monkeypatch):
-    study = _study(tmp_path, [GOOD])
-    real = Path.read_text
+def _unreadable(monkeypatch, method: str, path: Path) -> None:
+    """Make ``Path.<method>`` refuse ``path`` as an unreadable file would (tests run as root,
+    where file modes do not stop a read)."""
+    real = getattr(Path, method)
 
     def refuse(self, *args, **kwargs):
-        if self == study:
+        if self == path:
             raise PermissionError(13, "Permission denied", str(self))
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(Path, "read_text", refuse)
+    monkeypatch.setattr(Path, method, refuse)
+
+
+def test_an_unreadable_study_file_is_one_line(tmp_path, capsys, monkeypatch):
+    study = _study(tmp_path, [GOOD])
+    _unreadable(monkeypatch, "read_text", study)
     code = _run(study, tmp_path / "res")
     _assert_one_line_error(code, capsys.readouterr().err, "cannot read", tmp_path / "res")
 
@@ -551,3 +557,15 @@ def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsy
         failed = [line for line in err if line.startswith("mpcbench: run ")]
         assert len(failed) == 1 and "__die__" in failed[0] and "WorkerDiedError" in failed[0]
         assert err[-1].startswith("mpcbench: 1 of 2 run(s) failed")
+
+
+def test_an_unreadable_network_file_is_refused_naming_it(tmp_path, capsys, monkeypatch,
+                                                         two_pool_network):
+    _unreadable(monkeypatch, "open", two_pool_network)
+    study = tmp_path / "c.toml"
+    study.write_text(CANAL + f"[formulation_options]\nnetwork = '{two_pool_network}'\n")
+    out = tmp_path / "res"
+    code = _run(study, out)
+    err = capsys.readouterr().err
+    _assert_one_line_error(code, err, "Permission denied", out)
+    assert "two.toml" in err
