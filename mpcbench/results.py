@@ -70,15 +70,23 @@ class ResultsStore:
         return True
 
     def quarantine(self, path: Path, reason: str) -> Path:
-        """Move a bad run file to ``runs/corrupt/`` (a free name there) and say so."""
+        """Move a bad run file to ``runs/corrupt/`` (a free name there) and say so.
+
+        Where the folder cannot be written, the file stays and is only skipped.
+        """
+        self._checked.pop(path, None)
         corrupt = self.runs_dir / "corrupt"
-        corrupt.mkdir(exist_ok=True)
         target, n = corrupt / path.name, 0
         while target.exists():
             n += 1
             target = corrupt / f"{path.name}.{n}"
-        shutil.move(path, target)
-        self._checked.pop(path, None)
+        try:
+            corrupt.mkdir(exist_ok=True)
+            shutil.move(path, target)
+        except OSError as exc:
+            self.notify(f"mpcbench: run file {path} is corrupt ({reason}); skipped (cannot "
+                        f"move it aside: {exc.strerror or exc})")
+            return path
         self.notify(f"mpcbench: run file {path} is corrupt ({reason}); moved to {target}, "
                     "it counts as unfinished")
         return target

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mpcbench.cli import EXIT_RUNS_FAILED, main
 from mpcbench.results import ResultsStore
@@ -569,3 +571,48 @@ def test_an_unreadable_network_file_is_refused_naming_it(tmp_path, capsys, monke
     err = capsys.readouterr().err
     _assert_one_line_error(code, err, "Permission denied", out)
     assert "two.toml" in err
+
+
+def test_a_corrupt_file_that_cannot_be_moved_is_skipped(tmp_path, capsys, monkeypatch,
+                                                        finished_study):
+    import shutil
+
+    _, out, victim = _copy(finished_study, tmp_path, _garbage, 2)
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(shutil, "move", refuse)
+    capsys.readouterr()
+    assert len(ResultsStore(out).run_ids()) == 2
+    err = _lines(capsys.readouterr().err)
+    assert len(err) == 1 and victim.name in err[0] and "cannot move it aside" in err[0]
+    assert victim.exists()
+
+
+def test_the_exit_codes_are_in_the_help(capsys):
+    assert main(["run", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "3 some runs failed" in text and "2 invalid input" in text and "143" in text
+
+
+@settings(max_examples=200, deadline=None)
+@given(updates=st.dictionaries(
+    st.sampled_from(["seeds", "duration", "workers", "executor", "address", "scenarios"]),
+    st.one_of(st.none(), st.booleans(), st.integers(-5, 20), st.floats(allow_nan=True),
+              st.text(max_size=6), st.lists(st.integers(-2, 3), max_size=3)),
+    max_size=3))
+def test_fuzzed_overrides_validate_strictly_or_fail_in_one_line(updates):
+    from mpcbench.errors import ConfigError
+    from mpcbench.study import parse_study, with_overrides
+
+    base = parse_study({"name": "f", "formulation": "tanks", "scenarios": ["sensing"]})
+    try:
+        study = with_overrides(base, updates)
+    except ConfigError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith("command line: field '")
+    else:  # what passed is of the declared type, not a lax cast of something else
+        for key, value in updates.items():
+            got = getattr(study, key)
+            assert type(got) is type(value) or (key == "duration" and type(value) is int)
+            assert got == value
