@@ -146,6 +146,14 @@ MALFORMED_STUDIES = [
     (CANAL + "[formulation_options]\nnetwork = 'nowhere.toml'\n", "nowhere.toml"),
     (CANAL + "[formulation_options]\nsettings = { N = 20000 }\n", "horizon N"),
     (TINY.replace("seeds = 1", "seeds = 20000"), "20,000 runs"),
+    (TINY.replace("seeds = 1", "seeds = 4000") + "[sweep]\ntheta = [0.5, 0.8, 0.9]\n",
+     "12,000 runs"),
+    (TINY + "[formulation_options]\nsettings = { theta = [0.5] }\n", "theta"),
+    (TINY + "[formulation_options]\nsettings = { q_l = nan }\n", "q_l"),
+    (CANAL + "[formulation_options]\nsettings = { N = true }\n", "'N'"),
+    (CANAL + "[formulation_options]\nsettings = { N = 2.5 }\n", "'N'"),
+    (CANAL + "[formulation_options]\nsettings = { N = 'abc' }\n", "'N'"),
+    (CANAL.replace("duration = 3.0", "duration = 0.5"), "sampling time"),
     (TINY.replace("duration = 3.0", "duration = 2e6"), "steps per run"),
 ]
 
