@@ -1,19 +1,34 @@
 """Command line: ``mpcbench run``, ``mpcbench list``, ``mpcbench report``.
 
-Any :class:`~mpcbench.errors.MpcbenchError` (bad study file, unknown solver, ...)
-is printed as one line ``mpcbench: error: ...`` with exit code 2, never a traceback.
+Exit codes:
+
+* 0: success; for ``run``, every requested run finished (now or before);
+* 1: ``bench --compare`` found a regression;
+* 2: invalid input: any :class:`~mpcbench.errors.MpcbenchError` (bad study file,
+  unknown solver, ...) is printed as one line ``mpcbench: error: ...``, never a
+  traceback;
+* 3: ``run``: some runs failed; each is listed on stderr as one line
+  ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
+  saying how many of how many failed (the list is also in ``failed_runs.json``);
+* 130: interrupted by Ctrl-C, 143: terminated by SIGTERM; finished runs are kept
+  either way (one line on stderr says so).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
+from typing import Any, NoReturn
 
 from tqdm import tqdm
 
-from mpcbench import interrupt, registry
-from mpcbench.errors import MpcbenchError
+from mpcbench import atomic, interrupt, registry
+from mpcbench.errors import MpcbenchError, one_line
+from mpcbench.lock import folder_lock
+from mpcbench.paths import check_output_dir, check_output_file
+from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
@@ -24,43 +39,65 @@ from mpcbench.study import (
     builtin_study,
     expand,
     load_study,
+    with_overrides,
 )
+
+#: exit code of ``mpcbench run`` when some runs failed (the others are kept)
+EXIT_RUNS_FAILED = 3
+#: exit codes after Ctrl-C and after SIGTERM (128 + the signal number)
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+EXIT_CODES = """exit codes: 0 every requested run finished; 2 invalid input (one line
+mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
+mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
+130 interrupted by Ctrl-C, 143 by SIGTERM (finished runs are kept)."""
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     study = load_study(args.study) if args.study else builtin_study("quick")
-    output = Path(args.output or study.output or f"results/{study.name}")
-    if args.seeds is not None:
-        study = study.model_copy(update={"seeds": args.seeds})
-    if args.duration is not None:
-        study = study.model_copy(update={"duration": args.duration})
-    if args.network is not None:
-        options = {**study.formulation_options, "network": args.network}
-        study = study.model_copy(update={"formulation_options": options})
-    study = _with_solver_overrides(study, args.solver or [], args.option or [])
+    study = with_overrides(study, _run_overrides(study, args))
+    output = check_output_dir(args.output or study.output or f"results/{study.name}",
+                              "results folder")
+    check_run_count(study.n_runs, force=args.force)
     runs = expand(study)
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
+    runs = prepare(runs, force=args.force)
     store = ResultsStore(output)
-    executor = args.executor or study.executor
-    print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
-    execute(runs, store, executor=executor, workers=args.workers or study.workers,
-            show_progress=not args.quiet, address=args.address or study.address)
-    report = write_report(output, figures=not args.no_figures)
-    print(tables_markdown(store))
-    del report
-    print(f"results: {output / 'runs'}  report: {output / 'report.md'}", file=sys.stderr)
+    with folder_lock(output, wait=args.wait):
+        print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
+        outcome = execute(runs, store, executor=study.executor, workers=study.workers,
+                          show_progress=not args.quiet, address=study.address)
+        if outcome.finished:
+            write_report(output, figures=not args.no_figures)
+            print(tables_markdown(store))
+            print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
+                  file=sys.stderr)
+    if outcome.failed:
+        print(f"mpcbench: {len(outcome.failed)} of {outcome.requested} run(s) failed "
+              f"(listed in {output / 'failed_runs.json'})", file=sys.stderr)
+        return EXIT_RUNS_FAILED
     return 0
 
 
-def _with_solver_overrides(study: StudySpec, names: list[str],
-                           assignments: list[str]) -> StudySpec:
-    """``--solver`` replaces the study's backends; ``--option SOLVER.KEY=VALUE`` edits one."""
-    solvers = [SolverSpec(name=n) for n in names] if names else list(study.solvers)
-    by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
-                                        assignments)
-    solvers = [s.model_copy(update={"options": by_label[s.display]}) for s in solvers]
-    return study.model_copy(update={"solvers": solvers})
+#: study fields that ``mpcbench run`` options of the same name override
+_OVERRIDES = ("seeds", "duration", "workers", "executor", "address")
+
+
+def _run_overrides(study: StudySpec, args: argparse.Namespace) -> dict[str, Any]:
+    """The study fields the command line changes, to validate like the study file's."""
+    updates: dict[str, Any] = {key: getattr(args, key) for key in _OVERRIDES
+                               if getattr(args, key) is not None}
+    if args.network is not None:
+        updates["formulation_options"] = {**study.formulation_options,
+                                          "network": args.network}
+    if args.solver or args.option:
+        solvers = ([SolverSpec(name=n) for n in args.solver] if args.solver
+                   else list(study.solvers))
+        by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
+                                            args.option or [])
+        updates["solvers"] = [{**s.model_dump(exclude_unset=True),
+                               "options": by_label[s.display]} for s in solvers]
+    return updates
 
 
 def _cmd_openloop(args: argparse.Namespace) -> int:
@@ -71,19 +108,22 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     if args.instances:
         spec = spec.model_copy(update={"instances": args.instances})
     preset = openloop.PRESETS[args.preset or spec.preset]
-    output = Path(args.output or f"{study.output or 'results/' + study.name}-openloop")
-    output.mkdir(parents=True, exist_ok=True)
+    output = check_output_dir(args.output or
+                              f"{study.output or 'results/' + study.name}-openloop")
     solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers]
     for name, _, _ in solvers:
         registry.solver(name)
-    form = registry.formulation(study.formulation, **study.formulation_options)
+    prepare(expand(study), force=True)  # every scenario builds: one-line errors, no work
+    form = build_formulation(study.formulation, study.formulation_options)
+    output.mkdir(parents=True, exist_ok=True)
     print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
     test_set = openloop.sample_instances(form, study.scenarios, spec.instances, spec.every,
                                          spec.seed)
     total = 2 * len(solvers) * sum(len(v[2]) for v in test_set.values())
     with tqdm(total=total, desc="open-loop solves", disable=args.quiet) as bar:
         df = openloop.benchmark(test_set, solvers, preset, progress=bar.update)
-    df.to_parquet(output / "openloop.parquet")
+    with atomic.atomic_path(output / "openloop.parquet") as tmp:
+        df.to_parquet(tmp)
     table = openloop.scores(df, preset)
     text = (f"# Open-loop benchmark: {study.name}, preset {preset.name}\n\n"
             f"Success = mpcbench's KKT check (stationarity ≤ {preset.stationarity:g}, "
@@ -95,7 +135,7 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
 
     fig = performance_profile_figure(df, output, preset.time_limit)
     text += f"\n![performance profile]({fig.name})\n"
-    (output / "openloop.md").write_text(text)
+    atomic.write_text(output / "openloop.md", text)
     print(text)
     return 0
 
@@ -108,10 +148,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             + ", ".join(bench.SUITES))
     parts = tuple(args.part) if args.part else bench.PARTS
     baseline = bench.load(args.compare) if args.compare else None
+    out = check_output_dir(args.output)  # before the suite runs: its results must land
+    if args.save_baseline:
+        check_output_file(args.save_baseline, "baseline file")
     suite = bench.with_options(bench.SUITES[args.suite], args.option or [])
     with tqdm(desc=f"bench {args.suite}", unit=" runs", disable=args.quiet) as bar:
         result = bench.run_suite(suite, parts, progress=bar.update)
-    out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     bench.save(result, out / "bench.json")
     text = bench.markdown(result)
@@ -121,7 +163,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         text += "\n## Against " + str(args.compare) + "\n\n" + cmp.markdown() + "\n"
         code = 1 if cmp.failed else 0
         text += "\nresult: " + ("REGRESSION" if code else "no regression") + "\n"
-    (out / "bench.md").write_text(text)
+    atomic.write_text(out / "bench.md", text)
     if args.save_baseline:
         bench.save(result, args.save_baseline)
     print(text)
@@ -164,10 +206,18 @@ def _positive_int(text: str) -> int:
     return value
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"mpcbench: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mpcbench", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="mpcbench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a study (default: the built-in quick study)")
+    run = sub.add_parser("run", help="run a study (default: the built-in quick study)",
+                         epilog=EXIT_CODES)
     run.add_argument("study", nargs="?", help="study TOML file")
     run.add_argument("--output", "-o", help="results folder (default: the study's)")
     run.add_argument("--executor", choices=["serial", "process", "dask"],
@@ -175,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--address", help="dask scheduler, e.g. tcp://HOST:8786 "
                      "(default with --executor dask: a local cluster)")
     run.add_argument("--workers", type=int, help="process-pool size (default: one per core)")
-    run.add_argument("--seeds", type=_positive_int, help="number of seeds (overrides the study)")
+    run.add_argument("--seeds", type=int, help="number of seeds (overrides the study)")
     run.add_argument("--duration", type=float, help="simulated seconds per run (overrides)")
     run.add_argument("--network", help="network preset or TOML file (overrides the study's)")
     run.add_argument("--solver", action="append", metavar="NAME",
@@ -183,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "e.g. sqp-rti:osqp")
     run.add_argument("--option", action="append", metavar="SOLVER.KEY=VALUE",
                      help="change one backend option, e.g. sqp-rti:osqp.preset=mpc")
+    run.add_argument("--force", action="store_true",
+                     help="run a study above the size limits (runs, steps per run, horizon)")
+    run.add_argument("--wait", action="store_true",
+                     help="if another study holds the results folder, wait for it to finish "
+                     "(default: exit 2)")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
@@ -222,17 +277,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed as one line
+        return exc.code if isinstance(exc.code, int) else 2
     interrupt.install()
     try:
         return args.func(args)
     except MpcbenchError as exc:
-        print(f"mpcbench: error: {exc}", file=sys.stderr)
+        print(f"mpcbench: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file system refusal the checks could not foresee
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"mpcbench: error: {where}{one_line(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("mpcbench: interrupted; finished runs are saved, re-run to resume",
-              file=sys.stderr)
-        return 130
+        terminated = interrupt.last_signal() == signal.SIGTERM
+        print(f"mpcbench: {'terminated' if terminated else 'interrupted'}; finished runs are "
+              "saved, re-run to resume", file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

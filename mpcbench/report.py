@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mpcbench import atomic
 from mpcbench.calibration import thetas, with_settings
 from mpcbench.errors import ConfigError
 from mpcbench.markdown import markdown_table as _markdown
@@ -294,9 +295,11 @@ def comparable_options(options: dict | None) -> dict | None:
 def check_consistent(store: ResultsStore) -> None:
     """Refuse to merge runs whose configurations differ beyond scenario, solver and seed.
 
-    Runs of one formulation must share formulation options, duration and the
-    package versions they ran with; otherwise the averages would mix
-    incomparable experiments. Raises :class:`ConfigError` naming what differs.
+    Runs of one formulation must share formulation options (but θ, see
+    :func:`comparable_options`), the contents of the files those name
+    (``input_files``: their SHA-256), duration and the package versions they ran
+    with; otherwise the averages would mix incomparable experiments. Raises
+    :class:`ConfigError` naming what differs.
     """
     seen: dict[str, tuple[str, dict]] = {}
     for rid in store.run_ids():
@@ -305,6 +308,7 @@ def check_consistent(store: ResultsStore) -> None:
         key = cfg.get("formulation", "?") + ":" + json.dumps(
             cfg.get("formulation_options", {}).get("network", ""))
         ident = {"formulation_options": comparable_options(cfg.get("formulation_options")),
+                 "input_files": (meta.get("inputs") or {}).get("files"),
                  "duration": cfg.get("duration"),
                  "reference_every": cfg.get("reference_every", 0),
                  "packages": meta.get("provenance", {}).get("packages")}
@@ -338,5 +342,5 @@ def write_report(results_dir: str | Path, figures: bool = True,
         prov = store.meta(store.run_ids()[0]).get("provenance")
     if prov:
         text += "\n## Machine and versions\n\n```\n" + json.dumps(prov, indent=1) + "\n```\n"
-    (Path(results_dir) / "report.md").write_text(text)
+    atomic.write_text(Path(results_dir) / "report.md", text)
     return text

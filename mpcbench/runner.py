@@ -3,31 +3,38 @@
 Each worker builds the problem and solver of a run itself (CasADi objects do not
 cross processes; compiled code comes from the on-disk cache) and keeps them for
 the next run of the same scenario and solver. Finished runs are skipped, so an
-interrupted study resumes where it stopped.
+interrupted study resumes where it stopped. The process pool itself (hang watch,
+retry of a dead worker's run, workers that end with their parent) is
+:mod:`mpcbench.pool`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 from tqdm import tqdm
 
-from mpcbench import registry
+from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
-from mpcbench.errors import ConfigError, MpcbenchError
+from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
+from mpcbench.pool import run_process_pool
+from mpcbench.preflight import describe, prepare
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
 from mpcbench.transcription import Transcription
+
+#: seconds to wait for a dask scheduler given by its address
+DASK_CONNECT_TIMEOUT = 10
 
 _WORKER_CACHE: dict[tuple[str, str], tuple[Any, Any, Transcription]] = {}
 
@@ -63,33 +70,6 @@ def _prepared(run: RunSpec):
     return _WORKER_CACHE[key]
 
 
-class _QueueProgress:
-    """Progress reporting from a worker process: simulated seconds, sent in batches."""
-
-    def __init__(self, queue: Any, every: int = 25):
-        self.queue, self.every, self.pending, self.count = queue, every, 0.0, 0
-
-    def __call__(self, seconds: float) -> None:
-        self.pending += seconds
-        self.count += 1
-        if self.count % self.every == 0:
-            self.flush()
-
-    def flush(self) -> None:
-        if self.pending:
-            self.queue.put(("progress", self.pending))
-            self.pending = 0.0
-
-
-def _execute_in_worker(run: RunSpec, store_root: str, queue: Any) -> tuple[str, int]:
-    queue.put(("start", run.run_id))  # the parent's hang watch starts now
-    progress = _QueueProgress(queue)
-    try:
-        return execute_run(run, store_root, progress=progress)
-    finally:
-        progress.flush()
-
-
 def execute_run(run: RunSpec, store_root: str,
                 progress: Callable[[float], None] | None = None) -> tuple[str, int]:
     """Run one closed loop and write its trace; returns ``(run_id, steps)``.
@@ -112,7 +92,8 @@ def execute_run(run: RunSpec, store_root: str,
                           state_groups=problem.ocp.state_groups)
     metrics["wall_time"] = wall
     metrics["truncated"] = bool(trace.attrs.get("truncated", False))
-    meta = {"config": run.config, "metrics": metrics, "provenance": provenance(),
+    meta = {"config": run.config, "inputs": run.inputs, "metrics": metrics,
+            "provenance": provenance(),
             "problem": {k: v for k, v in problem.info.items()},
             "state_names": list(problem.ocp.state_names),
             "input_names": list(problem.ocp.input_names),
@@ -125,55 +106,73 @@ def execute_run(run: RunSpec, store_root: str,
     return run.run_id, len(trace)
 
 
-def resolve_durations(runs: list[RunSpec]) -> list[RunSpec]:
-    """Runs with the formulation's default duration filled in where the study gave none."""
-    from dataclasses import replace
+@dataclass
+class Outcome:
+    """What :func:`execute` did with the runs it was given."""
 
-    known: dict[str, float] = {}
-    out = []
-    for run in runs:
-        if run.duration is None:
-            key = run.group_key[0]
-            if key not in known:
-                known[key] = registry.formulation(
-                    run.formulation, **run.formulation_options).build(run.scenario).duration
-            run = replace(run, duration=known[key])
-        out.append(run)
-    return out
+    #: runs finished by this call
+    done: list[str] = field(default_factory=list)
+    #: runs finished before (found in the store, not run again)
+    skipped: list[str] = field(default_factory=list)
+    #: runs that raised: run id -> ``"ExceptionType: message"`` (one line)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def requested(self) -> int:
+        return len(self.done) + len(self.skipped) + len(self.failed)
+
+    @property
+    def finished(self) -> int:
+        return len(self.done) + len(self.skipped)
+
+
+def failure_line(run_id: str, message: str) -> str:
+    """The one stderr line that reports a failed run."""
+    return f"mpcbench: run {run_id} failed: {message}"
 
 
 def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
             workers: int | None = None, show_progress: bool = True,
-            address: str | None = None) -> list[str]:
-    """Run every unfinished run of ``runs``; returns the ids of runs done now.
+            address: str | None = None) -> Outcome:
+    """Run every unfinished run of ``runs``; returns what was done, skipped and failed.
 
     ``executor``: ``"serial"``, ``"process"`` (a local pool, one worker per core by
     default) or ``"dask"`` (a ``dask.distributed`` scheduler at ``address``, or a
     ``LocalCluster`` of ``workers`` processes without one). Every run seeds its own
     generator, so traces do not depend on the executor or the number of workers.
-    A run that raises is reported and recorded in ``failed_runs.json``; the others go on.
+    ``runs`` go through :func:`mpcbench.preflight.prepare` first (without its size
+    limits). A run that raises is reported on stderr (:func:`failure_line`) and recorded in
+    ``failed_runs.json``; the others go on. A :class:`MpcbenchError` raised inside a
+    run aborts the study only when every run to do uses the same solver
+    configuration (it would fail them all alike).
     """
-    runs = resolve_durations(runs)
-    todo = [r for r in runs if not store.has(r.run_id)]
-    skipped = len(runs) - len(todo)
-    done: list[str] = []
+    runs = prepare(runs, force=True)
+    outcome = Outcome()
+    todo = []
+    for run in runs:
+        (outcome.skipped if store.has(run.run_id) else todo).append(run)
+    outcome.skipped = [r.run_id for r in outcome.skipped]
     if not todo:
-        return done
+        _record_failures(store, {}, set())
+        return outcome
     total = sum(r.duration for r in todo)  # progress unit: simulated seconds
-    desc = f"{len(todo)} run(s)" + (f", {skipped} already done" if skipped else "")
+    desc = f"{len(todo)} run(s)" + (f", {len(outcome.skipped)} already done"
+                                    if outcome.skipped else "")
     bar = tqdm(total=total, desc=desc, unit=" sim-s", disable=not show_progress,
                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s "
                "[{elapsed}<{remaining}]")
-    failures: dict[str, str] = {}
+    attempted: set[str] = set()
 
     def finished(run: RunSpec, error: BaseException | None) -> None:
+        attempted.add(run.run_id)
         if error is None:
-            done.append(run.run_id)
-        elif isinstance(error, MpcbenchError):
-            raise error  # a configuration problem: every further run would fail alike
-        else:
-            failures[run.run_id] = f"{type(error).__name__}: {error}"
-            bar.write(f"run {run.run_id} failed: {failures[run.run_id]}")
+            outcome.done.append(run.run_id)
+            return
+        if isinstance(error, MpcbenchError) and all(
+                r.group_key[1] == run.group_key[1] for r in todo):
+            raise error  # a configuration problem every further run would hit alike
+        outcome.failed[run.run_id] = one_line(f"{type(error).__name__}: {error}")
+        tqdm.write(failure_line(run.run_id, outcome.failed[run.run_id]), file=sys.stderr)
 
     todo.sort(key=lambda r: r.group_key)  # runs of one group share a prepared solver
     try:
@@ -188,90 +187,33 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
                 else:
                     finished(run, None)
         else:
-            _run_process_pool(todo, store, workers or os.cpu_count() or 1, bar, finished)
+            run_process_pool(execute_run, todo, str(store.root), workers or os.cpu_count() or 1,
+                             bar, finished)
     finally:
         bar.close()
-        if failures:
-            _record_failures(store, failures)
-    return done
+        _record_failures(store, outcome.failed,
+                         {r.run_id for r in todo} - attempted)
+    return outcome
 
 
-def _record_failures(store: ResultsStore, failures: dict[str, str]) -> None:
+def _record_failures(store: ResultsStore, failures: dict[str, str],
+                     not_attempted: set[str]) -> None:
+    """``failed_runs.json``: the failures of the latest attempt, deleted when there are none.
+
+    Entries of runs this attempt did not reach (it was interrupted) are kept.
+    """
     path = store.root / "failed_runs.json"
-    old = json.loads(path.read_text()) if path.exists() else {}
-    old.update(failures)
-    path.write_text(json.dumps(old, indent=1))
-
-
-class HungRunError(RuntimeError):
-    """A run exceeded its wall-time budget inside a solver call and was killed."""
-
-
-def _hang_limit(run: RunSpec) -> float | None:
-    """Wall time after which a run counts as hung: 1.5 × its run limit + a grace.
-
-    The grace is 60 s (environment ``MPCBENCH_HANG_GRACE`` to change it).
-    """
-    if run.run_time_limit is None:
-        return None
-    return 1.5 * run.run_time_limit + float(os.environ.get("MPCBENCH_HANG_GRACE", "60"))
-
-
-def _run_process_pool(todo, store, workers, bar, finished) -> None:
-    """Runs on a process pool; a hung run is killed and the others go on.
-
-    The closed loop checks ``run_time_limit`` between steps; a solver that never
-    returns cannot be stopped from inside, so the parent watches each running
-    run and, past :func:`_hang_limit`, kills the pool, records the run as failed
-    and restarts the runs that were still in flight on a fresh pool.
-    """
-    remaining = list(todo)
-    while remaining:
-        remaining = _pool_round(remaining, store, workers, bar, finished)
-
-
-def _kill(pool) -> None:
-    for proc in list(getattr(pool, "_processes", {}).values()):
-        proc.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _pool_round(todo, store, workers, bar, finished) -> list[RunSpec]:
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        queue = manager.Queue()
-        pending = {pool.submit(_execute_in_worker, r, str(store.root), queue): r
-                   for r in todo}
-        started: dict[str, float] = {}  # run id -> when a worker began it
-        try:
-            while pending:
-                ready, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    kind, value = queue.get()
-                    if kind == "start":
-                        started[value] = time.monotonic()
-                    else:
-                        bar.update(value)
-                for fut in ready:
-                    finished(pending.pop(fut), fut.exception())
-                now = time.monotonic()
-                for fut, run in pending.items():
-                    limit = _hang_limit(run)
-                    began = started.get(run.run_id)
-                    if limit is not None and began is not None and now - began > limit:
-                        _kill(pool)
-                        finished(run, HungRunError(
-                            f"no result after {now - began:.0f} s (run_time_limit "
-                            f"{run.run_time_limit:g} s): killed"))
-                        return [r for f, r in pending.items() if f is not fut]
-        except BaseException:
-            # Ctrl-C or a configuration error: stop now; runs in flight are lost,
-            # finished ones are on disk already
-            _kill(pool)
-            raise
-        pool.shutdown(wait=True)
-    return []
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        old = {}
+    if not isinstance(old, dict):
+        old = {}
+    latest = {k: v for k, v in old.items() if k in not_attempted} | failures
+    if latest:
+        atomic.write_text(path, json.dumps(latest, indent=1))
+    else:
+        path.unlink(missing_ok=True)
 
 
 def _run_dask(todo, store, workers, address, bar, finished) -> None:
@@ -281,7 +223,10 @@ def _run_dask(todo, store, workers, address, bar, finished) -> None:
         raise ConfigError("executor 'dask' needs dask.distributed: "
                           "pip install 'mpcbench[dask]'") from None
     if address:
-        client = Client(address)
+        try:
+            client = Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        except (OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"dask scheduler {address!r}: {describe(exc)}") from None
         cluster = None
     else:
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
