@@ -43,6 +43,14 @@ class CanalFormulation:
         self.network = network if isinstance(network, Network) else Network.load(network)
         self.settings: CanalSettings = DEFAULTS.with_overrides(settings)
 
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything a run depends on beyond the study: resolved settings and the network.
+
+        A changed default (a regime's values) or network file then means a new run id.
+        """
+        return {"settings": self.settings.as_dict(),
+                "network": self.network.spec.model_dump(mode="json", by_alias=True)}
+
     @staticmethod
     def scenarios() -> dict[str, str]:
         return {k: v.description for k, v in SCENARIOS.items()}
