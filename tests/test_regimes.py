@@ -94,3 +94,41 @@ def test_sensed_families_are_strict_too(settings):
     with pytest.raises(ConfigError):
         TanksFormulation(settings=settings)
 
+
+
+def _closed_loop_metrics(settings: dict, steps: int, scenario: str = "1S", seed: int = 0):
+    from mpcbench.closed_loop import run_closed_loop
+    from mpcbench.metrics import pools_visited, run_metrics
+    from mpcbench.transcription import Transcription
+    from solvers.casadi_nlp import CasadiNlpSolver
+
+    form = CanalFormulation("1d", settings)
+    problem = form.build(scenario)
+    tr = Transcription(problem.ocp)
+    solver = CasadiNlpSolver("ipopt")
+    solver.setup(tr, {})
+    trace = run_closed_loop(problem, solver, tr, seed=seed, steps=steps)
+    m = run_metrics(problem.metrics, trace, problem.ocp.state_names, problem.sampling_time,
+                    chance=problem.ocp.chance_constraint, state_groups=problem.ocp.state_groups)
+    seen = pools_visited(problem.metrics, trace, problem.ocp.state_names,
+                         form.network.measurement_points, form.settings.R)
+    return m, seen
+
+
+def test_binding_regime_brings_the_joint_probability_toward_theta():
+    """A short 1S loop: in `binding` the margin Π p − θ shrinks and the predicted
+    violation grows by an order of magnitude against `calm` (same seed)."""
+    calm, _ = _closed_loop_metrics({"regime": "calm", "N": 15}, steps=120)
+    binding, _ = _closed_loop_metrics({"regime": "binding", "N": 15}, steps=120)
+    assert calm["chance_active_share"] == 0.0
+    assert binding["chance_margin_p50"] < calm["chance_margin_p50"] - 0.05
+    assert binding["predicted_violation_pct_mean"] > 10 * calm["predicted_violation_pct_mean"]
+
+
+@pytest.mark.slow
+def test_binding_regime_criteria_on_a_full_1s_run():
+    """The 2000 s criteria of defaults.py in 1S: the margin Π p − θ is below 0.05 on at
+    least 30 % of the steps and the worst pool's violation share lies in 0.05–3 %."""
+    m, _ = _closed_loop_metrics({}, steps=2000)
+    assert m["chance_active_share"] >= 0.3
+    assert 0.05 <= m["violation_pct_max"] <= 3.0

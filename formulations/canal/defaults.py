@@ -16,6 +16,26 @@ Numerical choices are explained where they are made:
   solver's iterate with a negative variance still gets a finite probability.
 * ``barrier_delta``: the log barrier (4.31) is exact above ``Π p − θ = δ`` and
   quadratic below, so it is finite everywhere.
+
+**Disturbance regimes** (:data:`REGIMES`). ``calm`` keeps the earlier values
+(withdrawal 1e-3, variance rate 1e-3 per s): the joint probability stays far above
+θ, levels never reach their limits, and every competent backend scores 0 %
+violations, so violation columns cannot tell backends apart. ``binding`` is chosen
+by ``benchmarks/regime_probe.py`` (Ipopt, 2000 s runs; the measured table is in
+``docs/regimes.md``) against these criteria: in ``1S`` the margin ``Π p − θ`` below
+0.05 on at least 30 % of steps; in every robot scenario the worst pool's violation
+share between 0.05 % and 3 %; ``none`` at 0 % with the lowest MAE; robots visiting
+every pool. With θ = 0.8 the last criterion and the first exclude each other: up to
+a variance rate of about 4e-3 the robots patrol every pool and ``Π p − θ`` stays
+above 0.1 (the barrier never comes close); from about 4.5e-3 on, the 30 s plans
+give up the farthest pool (its mean is held low instead, its predicted variance
+grows without bound) and the margin falls below 0.05 on most steps, with no value
+in between where both hold. ``binding`` takes the side of the chance constraint:
+variance rate 1e-2 per s, where the margin criterion and the violation band hold
+in the sensing scenarios, at the price of one or two end pools left unvisited by
+some backends (which the report's robot maps show). The withdrawal of 5e-3 per s
+makes the sensing-and-actuating robots serve the inflow gate: an unattended canal
+drains, so their scenarios trade tracking for violations as the thesis' do.
 """
 
 from __future__ import annotations
@@ -26,6 +46,7 @@ from typing import Any
 from mpcbench.errors import ConfigError
 from mpcbench.settings import with_strict_overrides
 
+#: ``binding``'s withdrawal (level units per s) and variance rate (level² per s)
 BINDING_MEAN = -5e-3
 BINDING_VARIANCE = 1e-2
 
