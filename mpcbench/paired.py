@@ -4,12 +4,12 @@ Runs of different backends on the same scenario and seed see the same disturbanc
 sequence, so the difference ``backend − reference`` taken seed by seed removes the
 variation the seeds share. Only seeds both backends ran are paired.
 
-The interval is the 95% percentile bootstrap interval of the mean paired difference
-(:func:`mpcbench.stats.mean_ci`, fixed seed, so reports are reproducible). With
-fewer than 2 pairs there is no interval and nothing is significant. A difference is
-*significant* when its interval excludes 0. With very few pairs a percentile
-bootstrap is narrow (with 2 pairs it spans the two differences), so a handful of
-seeds calls differences significant more readily than its nominal level says.
+The interval is the 95% Student-t interval of the mean paired difference,
+``d̄ ± t_{0.975, n−1} s_d / √n`` (the paired t-test's): with the handful of seeds a
+closed-loop study affords, a percentile bootstrap is too narrow (with 2 pairs it
+only spans the two differences) and would call differences significant far more
+often than 5 % of the time. With fewer than 2 pairs there is no interval and
+nothing is significant. A difference is *significant* when its interval excludes 0.
 """
 
 from __future__ import annotations
@@ -18,10 +18,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
+from scipy import stats
 
 from mpcbench.errors import ConfigError
-from mpcbench.stats import mean_ci
+from mpcbench.stats import LEVEL
 
 DEFAULT_REFERENCE = "casadi:ipopt"
 
@@ -47,7 +49,15 @@ def paired_difference(values: pd.Series, reference: pd.Series) -> Difference:
     if len(d) < 2:
         mean = float(d.mean()) if len(d) else math.nan
         return Difference(len(d), mean, math.nan, math.nan)
-    return Difference(len(d), *mean_ci(d))
+    return Difference(len(d), *paired_t_interval(d.to_numpy(dtype=float)))
+
+
+def paired_t_interval(d: np.ndarray, level: float = LEVEL) -> tuple[float, float, float]:
+    """``(mean, low, high)``: the Student-t interval of the mean of ``d`` (n ≥ 2)."""
+    mean = float(np.mean(d))
+    half = float(stats.t.ppf(0.5 + level / 2, d.size - 1) * np.std(d, ddof=1)
+                 / np.sqrt(d.size))
+    return mean, mean - half, mean + half
 
 
 def choose_reference(labels: Sequence[str], requested: str | None = None) -> str:

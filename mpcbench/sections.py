@@ -91,8 +91,8 @@ def paired_section(block: pd.DataFrame, reference: str) -> str:
     table = table.rename(columns=COMPARED).reset_index()
     text = (f"### Paired differences against `{reference}` (backend − reference, 95% CI)\n\n"
             "Runs on the same scenario and seed see the same disturbances; each cell is the "
-            "mean over the seeds both backends ran of the difference, with its bootstrap "
-            "interval; * marks an interval that excludes 0; n/a: no interval, fewer than 2 "
+            "mean over the seeds both backends ran of the difference, with its paired "
+            "t interval; * marks an interval that excludes 0; n/a: no interval, fewer than 2 "
             "common seeds.\n\n" + markdown_table(table) + "\n\n")
     return text + _paired_verdict(diffs, reference) + "\n"
 

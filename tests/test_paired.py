@@ -43,13 +43,12 @@ def test_identical_backends_differ_by_zero_and_not_significantly():
     assert df["mean"].iloc[0] == 0 and not df["significant"].iloc[0]
 
 
-def test_mean_and_interval_match_a_direct_bootstrap_of_the_differences():
+def test_mean_and_interval_match_scipys_paired_t_test():
     noise = [0.3, -0.1, 0.8, 0.2, 0.5]
     d = paired_difference(summary({"B": noise}).set_index("seed")["cost"],
                           pd.Series(BASE, index=SEEDS))
-    direct = stats.bootstrap((np.array(noise),), np.mean, confidence_level=0.95,
-                             n_resamples=2000, method="percentile",
-                             random_state=np.random.default_rng(0)).confidence_interval
+    b = np.asarray(BASE, dtype=float) + np.asarray(noise)
+    direct = stats.ttest_rel(b, np.asarray(BASE, dtype=float)).confidence_interval(0.95)
     assert d.pairs == 5 and d.mean == pytest.approx(np.mean(noise))
     assert (d.low, d.high) == pytest.approx((direct.low, direct.high))
 
