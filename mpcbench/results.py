@@ -130,9 +130,12 @@ class ResultsStore:
 
 
 def _flat(config: dict[str, Any]) -> dict[str, Any]:
+    """Configuration values as table cells: tables and lists (a reference solver's
+    ``[name, options]``) as JSON text, so every summary column has one Arrow type."""
     out = {}
     for k, v in config.items():
-        out[k] = json.dumps(v, sort_keys=True) if isinstance(v, dict) else v
+        out[k] = (json.dumps(v, sort_keys=True, default=_json_default)
+                  if isinstance(v, (dict, list, tuple)) else v)
     return out
 
 

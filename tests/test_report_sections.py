@@ -223,3 +223,18 @@ def test_one_calibration_figure_per_network(tmp_path):
     assert "## Network `2d`: calibration" in text and "## Network `1d`: calibration" in text
     for name in ("calibration_1d.png", "calibration_2d.png"):
         assert (tmp_path / "figures" / name).exists() and f"figures/{name}" in text
+
+
+def test_summary_of_runs_with_optimality_checks_keeps_the_reference_solver(tmp_path):
+    """``reference_every`` stores the reference as ``[name, options]``: a JSON text cell."""
+    store = write_runs(tmp_path, thetas=(0.8,), seeds=(0,))
+    for rid in store.run_ids():
+        meta = store.meta(rid)
+        meta["config"].update(reference_every=100,
+                              reference=["casadi:ipopt", {"tol": 1e-9, "max_iter": 500}])
+        store.write(rid, store.trace(rid), meta)
+    df = store.write_summary()
+    saved = pd.read_parquet(tmp_path / "summary.parquet")
+    assert json.loads(saved["reference"].iloc[0]) == ["casadi:ipopt",
+                                                      {"max_iter": 500, "tol": 1e-9}]
+    assert len(saved) == len(df) == 2
