@@ -7,7 +7,8 @@ import pytest
 from formulations.canal import CanalFormulation
 from mpcbench.transcription import Transcription
 
-SMALL = {"N": 8}
+#: a short horizon in the calm regime: the numerical tests were built on its instances
+SMALL = {"N": 8, "regime": "calm"}
 
 
 @pytest.fixture(scope="session")

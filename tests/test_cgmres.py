@@ -31,7 +31,7 @@ N_TEST = 10
 
 @pytest.fixture(scope="module")
 def problem():
-    return registry.formulation("canal", network="1d", settings={"N": N_TEST}).build("1S")
+    return registry.formulation("canal", network="1d", settings={"N": N_TEST, "regime": "calm"}).build("1S")
 
 
 @pytest.fixture(scope="module")
@@ -354,7 +354,7 @@ F_MEDIAN_GOAL = 1e-4
 @pytest.mark.parametrize("variant", ["single", "multiple"])
 def test_long_closed_loop_1S(variant):
     """2000 s on 1D ``1S`` (N = 30): finite, median ‖F‖ at the goal, every pool visited."""
-    problem = registry.formulation("canal", network="1d").build("1S")
+    problem = registry.formulation("canal", network="1d", settings={"regime": "calm"}).build("1S")
     nlp = Transcription(problem.ocp)
     s = _solver(nlp, variant)
     trace = run_closed_loop(problem, s, nlp, seed=0)

@@ -53,7 +53,7 @@ TIGHT = {
 
 
 def _problem(scenario: str, N: int):
-    prob = registry.formulation("canal", network="1d", settings={"N": N}).build(scenario)
+    prob = registry.formulation("canal", network="1d", settings={"N": N, "regime": "calm"}).build(scenario)
     return prob, Transcription(prob.ocp)
 
 
