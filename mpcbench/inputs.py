@@ -2,16 +2,18 @@
 
 A run's id hashes its configuration and these inputs: the SHA-256 of every file a
 string in ``formulation_options`` names (at any depth: a network file, a data file),
-the mpcbench version, and the formulation's own ``fingerprint()`` when it offers one
-(a JSON-serialisable dict, e.g. its resolved settings). An edited network file
-therefore gives new run ids, and ``report`` can tell runs of different file
-contents apart. The configuration itself keeps the paths, for display.
+hashed in place of the file's path, the mpcbench version, and the formulation's own
+``fingerprint()`` when it offers one (a JSON-serialisable dict, e.g. its resolved
+settings). An edited network file therefore gives new run ids, a moved one does
+not, and ``report`` can tell runs of different file contents apart. The stored
+configuration keeps the paths, for display.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +52,22 @@ def file_digests(options: Any, prefix: str = "formulation_options") -> dict[str,
         for i, value in enumerate(options):
             out.update(file_digests(value, f"{prefix}.{i}"))
     return out
+
+
+def with_files_as(options: Any, files: dict[str, str], stand_in: Callable[[str], str],
+                  prefix: str = "formulation_options") -> Any:
+    """``options`` with each string :func:`file_digests` found replaced by ``stand_in(sha)``.
+
+    The run id hashes the options with the files' digests in place of their paths, so
+    a file's content matters and where it lies does not.
+    """
+    if prefix in files and isinstance(options, str):
+        return stand_in(files[prefix])
+    if isinstance(options, dict):
+        return {k: with_files_as(v, files, stand_in, f"{prefix}.{k}") for k, v in options.items()}
+    if isinstance(options, (list, tuple)):
+        return [with_files_as(v, files, stand_in, f"{prefix}.{i}") for i, v in enumerate(options)]
+    return options
 
 
 def fingerprint(form: Any, name: str) -> Any:

@@ -19,6 +19,7 @@ import pandas as pd
 from mpcbench import atomic
 from mpcbench.calibration import thetas, with_settings
 from mpcbench.errors import ConfigError
+from mpcbench.inputs import with_files_as
 from mpcbench.markdown import markdown_table as _markdown
 from mpcbench.measures import pool_columns, with_derived
 from mpcbench.paired import choose_reference, solver_labels
@@ -307,8 +308,10 @@ def check_consistent(store: ResultsStore) -> None:
         cfg = meta.get("config", {})
         key = cfg.get("formulation", "?") + ":" + json.dumps(
             cfg.get("formulation_options", {}).get("network", ""))
-        ident = {"formulation_options": comparable_options(cfg.get("formulation_options")),
-                 "input_files": (meta.get("inputs") or {}).get("files"),
+        files = (meta.get("inputs") or {}).get("files") or {}
+        options = with_files_as(cfg.get("formulation_options"), files, lambda sha: "<file>")
+        ident = {"formulation_options": comparable_options(options),
+                 "input_files": files,
                  "duration": cfg.get("duration"),
                  "reference_every": cfg.get("reference_every", 0),
                  "packages": meta.get("provenance", {}).get("packages")}

@@ -61,6 +61,7 @@ from pydantic import (
 )
 
 from mpcbench.errors import ConfigError, one_line, validation_message
+from mpcbench.inputs import with_files_as
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -265,9 +266,16 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """File-safe id; the hash makes runs of different configurations and inputs distinct."""
-        material = self.config if self.inputs is None else {**self.config,
-                                                           "inputs": self.inputs}
+        """File-safe id; the hash makes runs of different configurations and inputs distinct.
+
+        With :attr:`inputs`, the files the formulation options name enter by their
+        SHA-256 instead of their paths.
+        """
+        material = self.config
+        if self.inputs is not None:
+            options = with_files_as(self.formulation_options, self.inputs.get("files", {}),
+                                    lambda sha: f"sha256:{sha}")
+            material = {**material, "formulation_options": options, "inputs": self.inputs}
         digest = hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode())
         base = f"{self.scenario}__{self.solver_label}__seed{self.seed}"
         return re.sub(r"[^A-Za-z0-9_.=-]+", "-", base) + "__" + digest.hexdigest()[:10]

@@ -624,3 +624,21 @@ def test_fuzzed_overrides_validate_strictly_or_fail_in_one_line(updates):
             got = getattr(study, key)
             assert type(got) is type(value) or (key == "duration" and type(value) is int)
             assert got == value
+
+
+def test_a_run_id_follows_the_network_files_content_not_its_path(tmp_path,
+                                                                  two_pool_network):
+    from mpcbench.preflight import prepare
+    from mpcbench.study import expand, parse_study
+
+    def run_id(network: Path) -> str:
+        study = parse_study({"name": "n", "scenarios": ["none"], "seeds": 1, "duration": 3.0,
+                             "formulation_options": {"network": str(network)}})
+        return prepare(expand(study))[0].run_id
+
+    moved = tmp_path / "elsewhere" / "same.toml"
+    moved.parent.mkdir()
+    moved.write_bytes(two_pool_network.read_bytes())
+    edited = tmp_path / "edited.toml"
+    edited.write_text(two_pool_network.read_text().replace("[3.0, 0.0]", "[4.0, 0.0]"))
+    assert run_id(moved) == run_id(two_pool_network) != run_id(edited)
