@@ -2,8 +2,9 @@
 
 * **Hangs.** The closed loop checks ``run_time_limit`` between steps; a solver that
   never returns cannot be stopped from inside, so the parent watches each running
-  run and, past :func:`hang_limit`, kills the pool, records the run as failed and
-  restarts the runs that were still in flight on a fresh pool.
+  closed loop (from the end of its set-up, which may compile code) and, past
+  :func:`hang_limit`, kills the pool, records the run as failed and restarts the
+  runs that were still in flight on a fresh pool.
 * **Dead workers.** A worker that dies (killed, out of memory, a crash in native
   code) breaks the whole pool. The runs that were in flight are retried once each,
   alone on a fresh one-worker pool, so a run that kills its worker again is known
@@ -102,10 +103,11 @@ class _QueueProgress:
 
 
 def _in_worker(target: Callable[..., Any], run: RunSpec, store_root: str) -> Any:
-    _QUEUE.put(("start", run.run_id))  # the parent's hang watch starts now
+    _QUEUE.put(("start", run.run_id))  # in flight: a suspect if the worker dies
     progress = _QueueProgress(_QUEUE)
-    try:
-        return target(run, store_root, progress=progress)
+    try:  # the parent's hang watch starts once the solver is set up (compiled)
+        return target(run, store_root, progress=progress,
+                      ready=lambda: _QUEUE.put(("loop", run.run_id)))
     finally:
         progress.flush()
 
@@ -113,7 +115,7 @@ def _in_worker(target: Callable[..., Any], run: RunSpec, store_root: str) -> Any
 def run_process_pool(target: Callable[..., Any], todo: list[RunSpec], store_root: str,
                      workers: int, bar: tqdm,
                      finished: Callable[[RunSpec, BaseException | None], None]) -> None:
-    """``target(run, store_root, progress=...)`` for every run of ``todo`` on a pool.
+    """``target(run, store_root, progress=..., ready=...)`` for every run of ``todo`` on a pool.
 
     ``finished(run, error)`` is called once per run, with ``None`` on success.
     """
@@ -146,7 +148,8 @@ def _pool_round(target, todo, store_root, workers, bar, finished
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                initargs=(queue, os.getpid(), deathsig))
     pending = {pool.submit(_in_worker, target, r, store_root): r for r in todo}
-    started: dict[str, float] = {}  # run id -> when a worker began it
+    started: set[str] = set()  # runs a worker has taken
+    looping: dict[str, float] = {}  # run id -> when its closed loop began
 
     def drain() -> None:
         while True:
@@ -155,7 +158,9 @@ def _pool_round(target, todo, store_root, workers, bar, finished
             except Exception:  # noqa: BLE001 - queue.Empty, or a closed queue
                 return
             if kind == "start":
-                started[value] = time.monotonic()
+                started.add(value)
+            elif kind == "loop":
+                looping[value] = time.monotonic()
             else:
                 bar.update(value)
 
@@ -177,7 +182,7 @@ def _pool_round(target, todo, store_root, workers, bar, finished
             now = time.monotonic()
             for fut, run in pending.items():
                 limit = hang_limit(run)
-                began = started.get(run.run_id)
+                began = looping.get(run.run_id)
                 if limit is not None and began is not None and now - began > limit:
                     _kill(pool)
                     finished(run, HungRunError(

@@ -71,12 +71,17 @@ def _prepared(run: RunSpec):
 
 
 def execute_run(run: RunSpec, store_root: str,
-                progress: Callable[[float], None] | None = None) -> tuple[str, int]:
+                progress: Callable[[float], None] | None = None,
+                ready: Callable[[], None] | None = None) -> tuple[str, int]:
     """Run one closed loop and write its trace; returns ``(run_id, steps)``.
 
-    ``progress`` is called with the simulated seconds of every finished step.
+    ``progress`` is called with the simulated seconds of every finished step,
+    ``ready`` once the problem is built and the solver set up (compiled), just
+    before the closed loop starts.
     """
     problem, solver, transcription, reference = _prepared(run)
+    if ready is not None:
+        ready()
     steps = problem.steps if run.duration is None else int(round(run.duration /
                                                                  problem.sampling_time))
     t0 = time.perf_counter()

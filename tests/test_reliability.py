@@ -108,6 +108,10 @@ def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
                                                        "settings": {"N": 6}},
         "solvers": [{"name": "fault:hang", "options": {"seconds": 1e6}},
                     {"name": "casadi:ipopt"}]})
+    # compile the ipopt runs' code first: from a cold cache their first step alone can
+    # outlast the short grace, and they would be killed as hung
+    warm = [r for r in expand(study) if r.solver == "casadi:ipopt"][:1]
+    execute(warm, ResultsStore(tmp_path / "warm"), executor="serial", show_progress=False)
     store = ResultsStore(tmp_path)
     t0 = time.time()
     done = execute(expand(study), store, executor="process", workers=2,
