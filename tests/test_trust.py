@@ -523,8 +523,10 @@ def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
     assert len(ids) == 1 and "ipopt" in ids[0]
 
 
-def test_workers_end_with_the_main_process(tmp_path):
-    """SIGKILL of the main process: no handler runs, the workers notice by themselves."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
+def test_workers_end_with_the_main_process(tmp_path, sig):
+    """SIGTERM: the main process ends the pool and exits 143; SIGKILL: no handler runs,
+    the workers notice by themselves."""
     import psutil
 
     path = _study(tmp_path, [HANG], extra="workers = 2\n", executor="process")
@@ -540,9 +542,9 @@ def test_workers_end_with_the_main_process(tmp_path):
 
     _wait_for(lambda: len(workers()) == 2, "two pool workers")
     pids = workers()
-    proc.send_signal(signal.SIGKILL)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == -signal.SIGKILL
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
     _wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
                               for p in pids), "the workers ending", limit=60)
     assert "Traceback" not in err
