@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, or a usage error already printed as one line
         return exc.code if isinstance(exc.code, int) else 2
-    interrupt.install()
+    restore_signals = interrupt.install()
     try:
         return args.func(args)
     except MpcbenchError as exc:
@@ -296,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mpcbench: {'terminated' if terminated else 'interrupted'}; finished runs are "
               "saved, re-run to resume", file=sys.stderr)
         return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+    finally:
+        restore_signals()
 
 
 if __name__ == "__main__":

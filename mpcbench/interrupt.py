@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Callable
 
 _requested = threading.Event()
 _last: list[int] = []
@@ -27,13 +28,23 @@ def _handler(signum, frame):  # noqa: ARG001 - signal handler signature
     raise KeyboardInterrupt
 
 
-def install() -> None:
-    """Record SIGINT and SIGTERM (main thread only; elsewhere a no-op)."""
-    if threading.current_thread() is threading.main_thread():
-        _requested.clear()
-        _last.clear()
-        for sig in SIGNALS:
-            signal.signal(sig, _handler)
+def install() -> Callable[[], None]:
+    """Record SIGINT and SIGTERM (main thread only; elsewhere a no-op).
+
+    Returns a function that puts the previous handlers back (for callers that run
+    mpcbench inside a longer-lived process, such as a test session).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    _requested.clear()
+    _last.clear()
+    previous = {sig: signal.signal(sig, _handler) for sig in SIGNALS}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    return restore
 
 
 def requested() -> bool:

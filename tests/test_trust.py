@@ -644,3 +644,17 @@ def test_a_run_id_follows_the_network_files_content_not_its_path(tmp_path,
     edited = tmp_path / "edited.toml"
     edited.write_text(two_pool_network.read_text().replace("[3.0, 0.0]", "[4.0, 0.0]"))
     assert run_id(moved) == run_id(two_pool_network) != run_id(edited)
+
+
+def test_the_cli_puts_the_callers_signal_handlers_back(tmp_path, capsys):
+    def mine(signum, frame):
+        raise AssertionError("not called")
+
+    before = {sig: signal.signal(sig, mine) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert main(["report", str(tmp_path / "nothing")]) == 2
+        assert signal.getsignal(signal.SIGINT) is mine
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
