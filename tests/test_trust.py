@@ -523,8 +523,10 @@ def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
     assert len(ids) == 1 and "ipopt" in ids[0]
 
 
-def test_workers_end_with_the_main_process(tmp_path):
-    """SIGKILL of the main process: no handler runs, the workers notice by themselves."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
+def test_workers_end_with_the_main_process(tmp_path, sig):
+    """SIGTERM: the main process ends the pool and exits 143; SIGKILL: no handler runs,
+    the workers notice by themselves."""
     import psutil
 
     path = _study(tmp_path, [HANG], extra="workers = 2\n", executor="process")
@@ -540,9 +542,9 @@ def test_workers_end_with_the_main_process(tmp_path):
 
     _wait_for(lambda: len(workers()) == 2, "two pool workers")
     pids = workers()
-    proc.send_signal(signal.SIGKILL)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == -signal.SIGKILL
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
     _wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
                               for p in pids), "the workers ending", limit=60)
     assert "Traceback" not in err
@@ -624,3 +626,35 @@ def test_fuzzed_overrides_validate_strictly_or_fail_in_one_line(updates):
             got = getattr(study, key)
             assert type(got) is type(value) or (key == "duration" and type(value) is int)
             assert got == value
+
+
+def test_a_run_id_follows_the_network_files_content_not_its_path(tmp_path,
+                                                                  two_pool_network):
+    from mpcbench.preflight import prepare
+    from mpcbench.study import expand, parse_study
+
+    def run_id(network: Path) -> str:
+        study = parse_study({"name": "n", "scenarios": ["none"], "seeds": 1, "duration": 3.0,
+                             "formulation_options": {"network": str(network)}})
+        return prepare(expand(study))[0].run_id
+
+    moved = tmp_path / "elsewhere" / "same.toml"
+    moved.parent.mkdir()
+    moved.write_bytes(two_pool_network.read_bytes())
+    edited = tmp_path / "edited.toml"
+    edited.write_text(two_pool_network.read_text().replace("[3.0, 0.0]", "[4.0, 0.0]"))
+    assert run_id(moved) == run_id(two_pool_network) != run_id(edited)
+
+
+def test_the_cli_puts_the_callers_signal_handlers_back(tmp_path, capsys):
+    def mine(signum, frame):
+        raise AssertionError("not called")
+
+    before = {sig: signal.signal(sig, mine) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        assert main(["report", str(tmp_path / "nothing")]) == 2
+        assert signal.getsignal(signal.SIGINT) is mine
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
