@@ -31,7 +31,8 @@ N_TEST = 10
 
 @pytest.fixture(scope="module")
 def problem():
-    return registry.formulation("canal", network="1d", settings={"N": N_TEST, "regime": "calm"}).build("1S")
+    settings = {"N": N_TEST, "regime": "calm"}
+    return registry.formulation("canal", network="1d", settings=settings).build("1S")
 
 
 @pytest.fixture(scope="module")

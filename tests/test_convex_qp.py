@@ -33,7 +33,8 @@ def phi(z: float) -> float:
 
 @pytest.fixture(scope="module")
 def problem():
-    return registry.formulation("canal", network="1d", settings={"N": N, "regime": "calm"}).build("1S")
+    settings = {"N": N, "regime": "calm"}
+    return registry.formulation("canal", network="1d", settings=settings).build("1S")
 
 
 @pytest.fixture(scope="module")
@@ -315,7 +316,8 @@ def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
     data = chain_network(4, 1)
     for i, pool in enumerate(data["pools"]):
         pool["max"] = 10.5 + 0.25 * i
-    prob = CanalFormulation(Network.from_dict(data), settings={"N": 6, "regime": "calm"}).build("1S")
+    calm = {"N": 6, "regime": "calm"}
+    prob = CanalFormulation(Network.from_dict(data), settings=calm).build("1S")
     cc = prob.ocp.chance_constraint
     assert cc.upper == (10.5, 10.75, 11.0, 11.25) and cc.theta == 0.8
     solver = make("clarabel", Transcription(prob.ocp), mode="rti")

@@ -53,7 +53,8 @@ TIGHT = {
 
 
 def _problem(scenario: str, N: int):
-    prob = registry.formulation("canal", network="1d", settings={"N": N, "regime": "calm"}).build(scenario)
+    settings = {"N": N, "regime": "calm"}
+    prob = registry.formulation("canal", network="1d", settings=settings).build(scenario)
     return prob, Transcription(prob.ocp)
 
 
