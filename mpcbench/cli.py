@@ -2,14 +2,20 @@
 
 Exit codes:
 
-* 0: success; for ``run``, every requested run finished (now or before);
+* 0: success; for ``run``, every requested run finished (now or before), except
+  runs of a backend marked ``on_setup_error = "skip"`` whose set-up failed: those are
+  left out, not failed; each such backend is named on stderr in one line
+  ``mpcbench: solver <label> skipped on <scenario>: <ExceptionType>: <message>`` and
+  the last line says how many runs were skipped;
 * 1: ``bench --compare`` found a regression;
 * 2: invalid input: any :class:`~mpcbench.errors.MpcbenchError` (bad study file,
-  unknown solver, ...) is printed as one line ``mpcbench: error: ...``, never a
-  traceback;
+  unknown solver, a backend whose set-up fails without ``on_setup_error = "skip"``,
+  ...) is printed as one line ``mpcbench: error: ...``, never a traceback, before
+  any run starts;
 * 3: ``run``: some runs failed; each is listed on stderr as one line
   ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
-  saying how many of how many failed (the list is also in ``failed_runs.json``);
+  saying how many of how many failed (and how many were skipped; the list is also
+  in ``failed_runs.json``);
 * 130: interrupted by Ctrl-C, 143: terminated by SIGTERM; finished runs are kept
   either way (one line on stderr says so).
 """
@@ -32,6 +38,7 @@ from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
+from mpcbench.setups import check_setups
 from mpcbench.study import (
     SolverSpec,
     StudySpec,
@@ -46,8 +53,10 @@ from mpcbench.study import (
 EXIT_RUNS_FAILED = 3
 #: exit codes after Ctrl-C and after SIGTERM (128 + the signal number)
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
-EXIT_CODES = """exit codes: 0 every requested run finished; 2 invalid input (one line
-mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
+EXIT_CODES = """exit codes: 0 every requested run finished (runs of a backend marked
+on_setup_error = "skip" whose set-up failed are left out, named on stderr, and count as
+not failed); 2 invalid input, including a set-up failure of a backend not so marked (one
+line mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
 mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
 130 interrupted by Ctrl-C, 143 by SIGTERM (finished runs are kept)."""
 
@@ -62,6 +71,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
     runs = prepare(runs, force=args.force)
+    runs, skips = check_setups(runs)
+    for skip in skips:
+        print(skip.line, file=sys.stderr)
     store = ResultsStore(output)
     with folder_lock(output, wait=args.wait):
         print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
@@ -72,10 +84,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(tables_markdown(store))
             print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
                   file=sys.stderr)
+    skipped = sum(len(skip.run_ids) for skip in skips)
+    requested = outcome.requested + skipped
+    also = f", {skipped} skipped (solver set-up failed)" if skipped else ""
     if outcome.failed:
-        print(f"mpcbench: {len(outcome.failed)} of {outcome.requested} run(s) failed "
-              f"(listed in {output / 'failed_runs.json'})", file=sys.stderr)
+        print(f"mpcbench: {len(outcome.failed)} of {requested} run(s) failed "
+              f"(listed in {output / 'failed_runs.json'}){also}", file=sys.stderr)
         return EXIT_RUNS_FAILED
+    if skipped:
+        print(f"mpcbench: {skipped} of {requested} run(s) skipped (solver set-up failed, "
+              "on_setup_error = \"skip\"); every other run finished", file=sys.stderr)
     return 0
 
 

@@ -59,14 +59,19 @@ def build_formulation(name: str, options: dict[str, Any]) -> Any:
                           f"{describe(exc)}") from None
 
 
+def scenario_error(run: RunSpec, exc: BaseException) -> ConfigError:
+    """The one-line error for a scenario of ``run`` whose problem cannot be built."""
+    return ConfigError(f"scenario {run.scenario!r} of formulation {run.formulation!r}: "
+                       f"{describe(exc)}")
+
+
 def _facts(form: Any, run: RunSpec) -> ProblemFacts:
     try:
         problem = form.build(run.scenario)
         return ProblemFacts(float(problem.sampling_time), float(problem.duration),
                             int(problem.ocp.N))
     except Exception as exc:  # noqa: BLE001 - any failure of a plugin becomes one line
-        raise ConfigError(f"scenario {run.scenario!r} of formulation {run.formulation!r}: "
-                          f"{describe(exc)}") from None
+        raise scenario_error(run, exc) from None
 
 
 def check_run_count(n_runs: int, force: bool = False) -> None:

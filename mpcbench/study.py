@@ -24,6 +24,8 @@ options, seeds, duration and where results go::
     name = "casadi:ipopt"
     options = { tol = 1e-6 }
     solve_time_limit = 0.5          # this backend's own per-solve limit (optional)
+    on_setup_error = "skip"         # "fail" (default): a set-up error stops the study;
+                                    # "skip": this backend's runs are left out instead
 
     [sweep]                         # optional: one run set per value of a setting
     theta = [0.5, 0.8, 0.95]        # merged into formulation_options.settings
@@ -83,6 +85,8 @@ class SolverSpec(BaseModel):
     options: dict[str, Any] = Field(default_factory=dict)
     #: per-backend override of the study's ``solve_time_limit`` (s)
     solve_time_limit: float | None = Field(None, gt=0)
+    #: what a set-up failure of this backend does: stop the study, or leave its runs out
+    on_setup_error: Literal["fail", "skip"] = "fail"
 
     @property
     def display(self) -> str:
@@ -245,6 +249,8 @@ class RunSpec:
     #: what the run depends on beyond its configuration (file contents, package
     #: version, the formulation's fingerprint); filled in by :mod:`mpcbench.preflight`
     inputs: dict[str, Any] | None = None
+    #: ``"skip"``: leave the run out when its solver cannot be set up (not in the run id)
+    on_setup_error: Literal["fail", "skip"] = "fail"
 
     @property
     def config(self) -> dict[str, Any]:
@@ -371,5 +377,6 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     if study.reference_every else None,
                     solve_time_limit=solver.solve_time_limit or study.solve_time_limit,
                     run_time_limit=study.run_time_limit,
+                    on_setup_error=solver.on_setup_error,
                 ))
     return runs

@@ -99,12 +99,69 @@ def test_a_setup_error_every_run_would_hit_is_one_line_exit_2(tmp_path, capsys):
     assert not any("Traceback" in line for line in err)
 
 
-def test_a_setup_error_of_one_backend_fails_its_runs_only(tmp_path, capsys):
+def test_a_setup_error_of_one_backend_stops_the_study_before_any_run(tmp_path, capsys):
     out = tmp_path / "res"
-    assert _run(_study(tmp_path, [GOOD, BAD_PRESET]), out) == EXIT_RUNS_FAILED
+    code = _run(_study(tmp_path, [GOOD, BAD_PRESET]), out)
+    err = capsys.readouterr().err
+    _assert_one_line_error(code, err, "solver bad cannot be set up on scenario 'sensing'", out)
+    assert "preset" in err and 'on_setup_error = "skip"' in err
+
+
+SKIP = '\non_setup_error = "skip"'
+
+
+def test_a_backend_marked_skip_whose_setup_fails_is_left_out_and_named(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert _run(_study(tmp_path, [GOOD, BAD_PRESET + SKIP]), out) == 0
     err = _lines(capsys.readouterr().err)
-    assert any("__bad__" in line and "ConfigError: " in line and "preset" in line
-               for line in err)
+    skipped = [line for line in err if " skipped on " in line]
+    assert len(skipped) == 1
+    assert skipped[0].startswith("mpcbench: solver bad skipped on sensing: ConfigError: ")
+    assert "preset" in skipped[0]
+    assert err[-1].startswith("mpcbench: 1 of 2 run(s) skipped (solver set-up failed")
+    assert len(ResultsStore(out).run_ids()) == 1
+    assert not (out / "failed_runs.json").exists()
+    assert "Traceback" not in "\n".join(err)
+
+
+def test_skipped_and_failed_runs_are_counted_apart(tmp_path, capsys):
+    out = tmp_path / "res"
+    study = _study(tmp_path, [GOOD, RAISE, BAD_PRESET + SKIP])
+    assert _run(study, out) == EXIT_RUNS_FAILED
+    last = _lines(capsys.readouterr().err)[-1]
+    assert last.startswith("mpcbench: 1 of 3 run(s) failed")
+    assert last.endswith(", 1 skipped (solver set-up failed)")
+
+
+@pytest.mark.parametrize("policy", ["fail", "skip"])
+def test_a_multi_line_setup_error_is_folded_to_one_line(tmp_path, capsys, monkeypatch,
+                                                          policy):
+    from mpcbench.faults import FaultSolver
+
+    def broken(self, transcription, options=None):
+        raise RuntimeError("first line\n  second line\nthird line")
+
+    monkeypatch.setattr(FaultSolver, "setup", broken)
+    out = tmp_path / "res"
+    study = _study(tmp_path, [GOOD, f'{RAISE}\non_setup_error = "{policy}"'])
+    code = _run(study, out)
+    err = _lines(capsys.readouterr().err)
+    folded = "RuntimeError: first line second line third line"
+    if policy == "fail":
+        assert code == 2 and len(err) == 1 and folded in err[0]
+        assert not out.exists()
+    else:
+        assert code == 0
+        assert f"mpcbench: solver fault:raise skipped on sensing: {folded}" in err
+
+
+def test_casadi_blocksqp_can_be_skipped(tmp_path, capsys):
+    out = tmp_path / "res"
+    study = _study(tmp_path, [GOOD, 'name = "casadi:blocksqp"' + SKIP])
+    assert _run(study, out) == 0
+    err = _lines(capsys.readouterr().err)
+    assert sum(line.startswith("mpcbench: solver casadi:blocksqp skipped on sensing: ")
+               for line in err) == 1
     assert len(ResultsStore(out).run_ids()) == 1
 
 
@@ -139,6 +196,10 @@ MALFORMED_STUDIES = [
      "solvers"),
     (TINY + '[[solvers]]\nname = "sqp-rti:osqp"\nsolve_time_limit = true\n',
      "solvers.0.solve_time_limit"),
+    (TINY + '[[solvers]]\nname = "sqp-rti:osqp"\non_setup_error = "sometimes"\n',
+     "solvers.0.on_setup_error"),
+    (TINY + '[[solvers]]\nname = "sqp-rti:osqp"\non_setup_error = true\n',
+     "solvers.0.on_setup_error"),
     (TINY + "[open_loop]\ninstances = 2.0\n", "open_loop.instances"),
     (TINY + "[formulation_options]\nnetwork = '1d'\n", "network"),
     (TINY + "[formulation_options]\nsettings = { theta = 'high' }\n", "theta"),
