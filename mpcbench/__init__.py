@@ -8,7 +8,8 @@ The public API for writing plugins and scripts:
 * a **solver backend** is a class ``Backend(variant)`` with ``name``,
   ``setup(transcription, options)``, ``solve(x0, p, guess) -> Solution`` and
   ``reset()`` (class attributes ``family``, ``variants``, ``description``,
-  classmethod ``available_variants()``), registered under ``mpcbench.solvers``.
+  classmethod ``available_variants()``; ``listed = False`` keeps it out of
+  ``mpcbench list``), registered under ``mpcbench.solvers``.
 
 See the README section "Adding a plugin" for complete, tested examples.
 """

@@ -1,5 +1,8 @@
 """Command line: ``mpcbench run``, ``mpcbench list``, ``mpcbench report``.
 
+``mpcbench list`` says a solver is available only when it passes a one-step smoke
+check (:mod:`mpcbench.smoke`), cached on disk; ``--recheck`` runs the checks again.
+
 Exit codes:
 
 * 0: success; for ``run``, every requested run finished (now or before), except
@@ -30,7 +33,7 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
-from mpcbench import atomic, interrupt, registry
+from mpcbench import atomic, interrupt, registry, smoke
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
 from mpcbench.paths import check_output_dir, check_output_file
@@ -191,6 +194,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_list(args: argparse.Namespace) -> int:
     print("Formulations:")
     for name, entry in sorted(registry.plugins(registry.FORMULATIONS).items()):
+        if not registry.is_listed(entry):
+            continue
         if not entry.ok:
             print(f"  {name:12s} BROKEN: {entry.error}")
             continue
@@ -201,8 +206,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
         if hasattr(cls, "scenarios"):
             for scen, desc in cls.scenarios().items():
                 print(f"    scenario {scen:6s} {desc}")
-    print("Solvers:")
-    for name, ok, note in registry.solver_names():
+    print("Solvers:", flush=True)
+    for name, ok, note in smoke.solver_rows(recheck=args.recheck,
+                                            notify=lambda line: print(line, file=sys.stderr)):
         print(f"  {name:22s} {'available' if ok else 'unavailable':12s} {note}")
     return 0
 
@@ -259,7 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
-    lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine")
+    lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine",
+                         description="A solver is listed as available when it sets up and "
+                         "solves one step of the canal 1D 1S problem (N = 5); the verdicts "
+                         "are cached in smoke.json in the compiled-code cache folder.")
+    lst.add_argument("--recheck", action="store_true",
+                     help="run the solvers' smoke checks again instead of using the cache")
     lst.set_defaults(func=_cmd_list)
     ol = sub.add_parser("openloop", help="open-loop benchmark of the study's solvers")
     ol.add_argument("study", nargs="?", help="study TOML file (default: the quick study)")

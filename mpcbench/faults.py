@@ -26,6 +26,8 @@ class FaultSolver:
     family = "fault"
     variants = ("hang", "raise", "nan", "fail", "die")
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
+    #: usable in studies, but not shown by ``mpcbench list``
+    listed = False
 
     def __init__(self, variant: str = "fail"):
         self.variant = variant

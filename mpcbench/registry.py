@@ -5,7 +5,9 @@ options, with ``build(scenario) -> Problem``); solver backends under
 ``mpcbench.solvers`` (a class taking the variant name, e.g. ``"ipopt"`` for
 ``casadi:ipopt``). A third-party package adds its own entry points; nothing in
 mpcbench changes. A plugin that fails to import is reported with its error and
-the others keep working.
+the others keep working. A plugin class with ``listed = False`` (e.g. the
+fault-injection backend for tests) works as usual but is left out of
+``mpcbench list``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,11 @@ class PluginEntry:
     @property
     def ok(self) -> bool:
         return self.error is None
+
+
+def is_listed(entry: PluginEntry) -> bool:
+    """Whether ``mpcbench list`` shows the plugin (a broken one always: its error is news)."""
+    return not entry.ok or getattr(entry.obj, "listed", True) is not False
 
 
 @cache
@@ -84,9 +91,15 @@ def solver(name: str) -> Any:
 
 
 def solver_names() -> list[tuple[str, bool, str]]:
-    """``(name, available here, note)`` for every solver variant of every backend."""
+    """``(name, available here, note)`` for every solver variant of every listed backend.
+
+    "Available" here means importable with its packages present; ``mpcbench list``
+    adds a one-step smoke check (:mod:`mpcbench.smoke`).
+    """
     rows = []
     for family, entry in sorted(plugins(SOLVERS).items()):
+        if not is_listed(entry):
+            continue
         if not entry.ok:
             rows.append((family, False, entry.error or ""))
             continue

@@ -114,7 +114,12 @@ def test_missing_study_file_and_no_traceback_from_the_console_script(tmp_path):
     assert "does not exist" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_list_shows_scenarios_and_solvers(capsys):
+def test_list_shows_scenarios_and_solvers(capsys, monkeypatch, tmp_path):
+    from mpcbench import smoke
+
+    # the smoke checks themselves are tested in test_smoke.py; here every backend passes
+    monkeypatch.setattr(smoke, "check", lambda name: smoke.Verdict(True))
+    monkeypatch.setattr(smoke, "cache_path", lambda: tmp_path / "smoke.json")
     assert main(["list"]) == 0
     out = capsys.readouterr().out
     assert "scenario 1SA" in out and "casadi:ipopt" in out and "available" in out
