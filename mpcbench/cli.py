@@ -14,7 +14,8 @@ Exit codes:
 * 2: invalid input: any :class:`~mpcbench.errors.MpcbenchError` (bad study file,
   unknown solver, a backend whose set-up fails without ``on_setup_error = "skip"``,
   ...) is printed as one line ``mpcbench: error: ...``, never a traceback, before
-  any run starts;
+  any run starts; also a full disk, which stops a study at once with one line naming
+  the results folder and its mount point (finished runs are kept);
 * 3: ``run``: some runs failed; each is listed on stderr as one line
   ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
   saying how many of how many failed (and how many were skipped; the list is also
@@ -34,6 +35,7 @@ from typing import Any, NoReturn
 from tqdm import tqdm
 
 from mpcbench import atomic, interrupt, registry, smoke
+from mpcbench.diskspace import on_full_disk
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
 from mpcbench.paths import check_output_dir, check_output_file
@@ -83,7 +85,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         outcome = execute(runs, store, executor=study.executor, workers=study.workers,
                           show_progress=not args.quiet, address=study.address)
         if outcome.finished:
-            write_report(output, figures=not args.no_figures)
+            with on_full_disk(output):
+                write_report(output, figures=not args.no_figures)
             print(tables_markdown(store))
             print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
                   file=sys.stderr)

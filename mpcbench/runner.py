@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.diskspace import DiskFullError, disk_full, on_full_disk
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
 from mpcbench.pool import run_process_pool
@@ -147,9 +148,11 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
     generator, so traces do not depend on the executor or the number of workers.
     ``runs`` go through :func:`mpcbench.preflight.prepare` first (without its size
     limits). A run that raises is reported on stderr (:func:`failure_line`) and recorded in
-    ``failed_runs.json``; the others go on. A :class:`MpcbenchError` raised inside a
-    run aborts the study only when every run to do uses the same solver
-    configuration (it would fail them all alike).
+    ``failed_runs.json``; the others go on, except after a write that failed for want of
+    space: then :class:`~mpcbench.diskspace.DiskFullError` (one line naming the folder
+    and its mount point) stops the study, every finished run kept. A
+    :class:`MpcbenchError` raised inside a run aborts the study only when every run to
+    do uses the same solver configuration (it would fail them all alike).
     """
     runs = prepare(runs, force=True)
     outcome = Outcome()
@@ -173,6 +176,9 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
         if error is None:
             outcome.done.append(run.run_id)
             return
+        full = disk_full(error, store.root)
+        if full is not None:
+            raise full  # every further run would fail alike: stop, keep what finished
         if isinstance(error, MpcbenchError) and all(
                 r.group_key[1] == run.group_key[1] for r in todo):
             raise error  # a configuration problem every further run would hit alike
@@ -180,6 +186,7 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
         tqdm.write(failure_line(run.run_id, outcome.failed[run.run_id]), file=sys.stderr)
 
     todo.sort(key=lambda r: r.group_key)  # runs of one group share a prepared solver
+    stopped = False
     try:
         if executor == "dask":
             _run_dask(todo, store, workers, address, bar, finished)
@@ -194,10 +201,18 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
         else:
             run_process_pool(execute_run, todo, str(store.root), workers or os.cpu_count() or 1,
                              bar, finished)
+    except BaseException:
+        stopped = True
+        raise
     finally:
         bar.close()
-        _record_failures(store, outcome.failed,
-                         {r.run_id for r in todo} - attempted)
+        try:
+            with on_full_disk(store.root):
+                _record_failures(store, outcome.failed,
+                                 {r.run_id for r in todo} - attempted)
+        except DiskFullError:
+            if not stopped:  # else the error that stopped the study is the one to tell
+                raise
     return outcome
 
 
