@@ -41,7 +41,7 @@ from mpcbench.lock import folder_lock
 from mpcbench.paths import check_output_dir, check_output_file
 from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
-from mpcbench.results import ResultsStore
+from mpcbench.results import ResultsStore, run_file
 from mpcbench.runner import execute
 from mpcbench.setups import check_setups
 from mpcbench.study import (
@@ -76,7 +76,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
     runs = prepare(runs, force=args.force)
-    runs, skips = check_setups(runs)
+    runs, skips = check_setups(runs, done=lambda run: run_file(output, run.run_id).exists())
     for skip in skips:
         print(skip.line, file=sys.stderr)
     store = ResultsStore(output)

@@ -29,6 +29,8 @@ class PluginEntry:
     target: str
     obj: Any = None
     error: str | None = None
+    #: ``"<distribution> <version>"`` of the package that provides the plugin, if known
+    provider: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -45,10 +47,13 @@ def plugins(group: str) -> dict[str, PluginEntry]:
     """Every plugin of ``group``, loaded; a broken one carries its import error."""
     out: dict[str, PluginEntry] = {}
     for ep in entry_points(group=group):
+        dist = getattr(ep, "dist", None)
+        provider = None if dist is None else f"{dist.metadata['Name']} {dist.version}"
         try:
-            out[ep.name] = PluginEntry(ep.name, ep.value, ep.load())
+            out[ep.name] = PluginEntry(ep.name, ep.value, ep.load(), provider=provider)
         except Exception as exc:  # noqa: BLE001 - any import failure is reported, not raised
-            out[ep.name] = PluginEntry(ep.name, ep.value, error=f"{type(exc).__name__}: {exc}")
+            out[ep.name] = PluginEntry(ep.name, ep.value, error=f"{type(exc).__name__}: {exc}",
+                                       provider=provider)
     return out
 
 

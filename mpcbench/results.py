@@ -30,7 +30,12 @@ import pyarrow.parquet as pq
 from mpcbench import atomic
 from mpcbench.integrity import META_KEY, CorruptRunError, check_run_file, with_checksum
 
-__all__ = ["META_KEY", "ResultsStore"]
+__all__ = ["META_KEY", "ResultsStore", "run_file"]
+
+
+def run_file(root: str | Path, run_id: str) -> Path:
+    """Where the file of run ``run_id`` lives in results folder ``root`` (if it exists)."""
+    return Path(root) / "runs" / f"{run_id}.parquet"
 
 
 def _to_stderr(line: str) -> None:
@@ -48,7 +53,7 @@ class ResultsStore:
         self._checked: dict[Path, tuple[int, int]] = {}  # file -> (mtime, size) when good
 
     def path(self, run_id: str) -> Path:
-        return self.runs_dir / f"{run_id}.parquet"
+        return run_file(self.root, run_id)
 
     def has(self, run_id: str) -> bool:
         """Whether the run is finished: its file exists and passes its check."""

@@ -10,6 +10,7 @@ workers that set it up again reuse the compiled libraries.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,17 +56,22 @@ def _transcription(form: Any, run: RunSpec) -> Transcription:
         raise scenario_error(run, exc) from None
 
 
-def check_setups(runs: list[RunSpec]) -> tuple[list[RunSpec], list[SetupSkip]]:
+def check_setups(runs: list[RunSpec], done: Callable[[RunSpec], bool] | None = None
+                 ) -> tuple[list[RunSpec], list[SetupSkip]]:
     """``(runs to do, skips)``: each distinct (problem, solver) of ``runs`` set up once.
 
     The runs of a backend whose set-up raises are left out when it is marked
     ``on_setup_error = "skip"``; otherwise :class:`ConfigError` (one line naming the
     backend, the scenario and the error, and how to skip it) is raised. Unknown or
-    unavailable solver names raise as :func:`mpcbench.registry.solver` does.
+    unavailable solver names raise as :func:`mpcbench.registry.solver` does. A
+    (problem, solver) whose every run is ``done`` (finished before) is not set up.
     """
     forms: dict[str, Any] = {}
     problems: dict[str, Transcription] = {}
     errors: dict[tuple[str, str], str | None] = {}
+    if done is not None:  # nothing to run: nothing to check
+        pending = {run.group_key for run in runs if not done(run)}
+        errors = {run.group_key: None for run in runs if run.group_key not in pending}
     keep: list[RunSpec] = []
     skipped: dict[tuple[str, str], list[RunSpec]] = {}
     for run in runs:

@@ -7,7 +7,8 @@ status) without raising. Otherwise it is unavailable, with the reason in one lin
 
 Verdicts are cached in ``smoke.json`` in the compiled-code cache folder
 (:func:`mpcbench.codegen.cache_dir`, default ``~/.cache/mpcbench``), keyed by the
-backend's name and the versions of mpcbench and of :data:`PACKAGES`, so a second
+backend's name, the versions of :data:`PACKAGES` (mpcbench's among them) and the
+package that provides the plugin with its version, so a second
 ``mpcbench list`` is instant; ``mpcbench list --recheck`` runs the checks again.
 """
 
@@ -71,8 +72,12 @@ def _version(package: str) -> str:
 
 
 def cache_key(name: str) -> str:
-    """The cache key of backend ``name``: its name and the versions it depends on."""
-    return json.dumps([name, {pkg: _version(pkg) for pkg in PACKAGES}], sort_keys=True)
+    """The cache key of backend ``name``: its name, the versions of :data:`PACKAGES` and
+    the distribution and version of the package that provides the plugin."""
+    entry = registry.plugins(registry.SOLVERS).get(registry.split_solver_name(name)[0])
+    provider = None if entry is None else entry.provider
+    return json.dumps([name, {pkg: _version(pkg) for pkg in PACKAGES}, provider],
+                      sort_keys=True)
 
 
 @cache

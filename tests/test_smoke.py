@@ -3,6 +3,8 @@ cached on disk; plugins marked ``listed = False`` are left out."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -104,6 +106,20 @@ def test_the_verdicts_are_cached_and_recheck_runs_them_again(tiny, capsys, monke
     monkeypatch.setattr(smoke, "_version",
                         lambda pkg: "99.0" if pkg == "casadi" else real_version(pkg))
     assert main(["list"]) == 0  # another casadi: the cached verdicts no longer apply
+    assert len(TinyBackend.setups) == 4
+
+
+def test_a_new_version_of_the_plugins_package_is_checked_again(tiny, capsys, monkeypatch):
+    assert main(["list"]) == 0
+    TinyBackend.setups.clear()
+    before = registry.plugins
+
+    def upgraded(group: str) -> dict[str, registry.PluginEntry]:
+        return {name: dataclasses.replace(entry, provider="tinypkg 2.0")
+                for name, entry in before(group).items()}
+
+    monkeypatch.setattr(registry, "plugins", upgraded)
+    assert main(["list"]) == 0
     assert len(TinyBackend.setups) == 4
 
 

@@ -124,6 +124,21 @@ def test_a_backend_marked_skip_whose_setup_fails_is_left_out_and_named(tmp_path,
     assert "Traceback" not in "\n".join(err)
 
 
+def test_a_resumed_study_sets_up_only_the_backends_it_still_runs(tmp_path, capsys,
+                                                                  monkeypatch):
+    from mpcbench import setups
+
+    calls: list[str] = []
+    real = setups.set_up
+    monkeypatch.setattr(setups, "set_up",
+                        lambda name, *args: calls.append(name) or real(name, *args))
+    study, out = _study(tmp_path, [GOOD]), tmp_path / "res"
+    assert _run(study, out) == 0 and calls == ["sqp-rti:osqp"]
+    assert _run(study, out) == 0 and calls == ["sqp-rti:osqp"]  # nothing left to run
+    study.write_text(study.read_text().replace("seeds = 1", "seeds = 2"))
+    assert _run(study, out) == 0 and calls == ["sqp-rti:osqp"] * 2  # seed 1 is new
+
+
 def test_skipped_and_failed_runs_are_counted_apart(tmp_path, capsys):
     out = tmp_path / "res"
     study = _study(tmp_path, [GOOD, RAISE, BAD_PRESET + SKIP])
