@@ -139,6 +139,17 @@ def test_a_resumed_study_sets_up_only_the_backends_it_still_runs(tmp_path, capsy
     assert _run(study, out) == 0 and calls == ["sqp-rti:osqp"] * 2  # seed 1 is new
 
 
+def test_marking_a_backend_skip_keeps_its_finished_runs():
+    from mpcbench.study import expand, parse_study
+
+    def ids(policy: str) -> list[str]:
+        return [r.run_id for r in expand(parse_study({
+            "name": "f", "formulation": "tanks", "scenarios": ["sensing"], "seeds": 2,
+            "solvers": [{"name": "sqp-rti:osqp", "on_setup_error": policy}]}))]
+
+    assert ids("skip") == ids("fail")
+
+
 def test_skipped_and_failed_runs_are_counted_apart(tmp_path, capsys):
     out = tmp_path / "res"
     study = _study(tmp_path, [GOOD, RAISE, BAD_PRESET + SKIP])
