@@ -1,15 +1,25 @@
 """Command line: ``mpcbench run``, ``mpcbench list``, ``mpcbench report``.
 
+``mpcbench list`` says a solver is available only when it passes a one-step smoke
+check (:mod:`mpcbench.smoke`), cached on disk; ``--recheck`` runs the checks again.
+
 Exit codes:
 
-* 0: success; for ``run``, every requested run finished (now or before);
+* 0: success; for ``run``, every requested run finished (now or before), except
+  runs of a backend marked ``on_setup_error = "skip"`` whose set-up failed: those are
+  left out, not failed; each such backend is named on stderr in one line
+  ``mpcbench: solver <label> skipped on <scenario>: <ExceptionType>: <message>`` and
+  the last line says how many runs were skipped;
 * 1: ``bench --compare`` found a regression;
 * 2: invalid input: any :class:`~mpcbench.errors.MpcbenchError` (bad study file,
-  unknown solver, ...) is printed as one line ``mpcbench: error: ...``, never a
-  traceback;
+  unknown solver, a backend whose set-up fails without ``on_setup_error = "skip"``,
+  ...) is printed as one line ``mpcbench: error: ...``, never a traceback, before
+  any run starts; also a full disk, which stops a study at once with one line naming
+  the results folder and its mount point (finished runs are kept);
 * 3: ``run``: some runs failed; each is listed on stderr as one line
   ``mpcbench: run <run_id> failed: <ExceptionType>: <message>``, followed by a line
-  saying how many of how many failed (the list is also in ``failed_runs.json``);
+  saying how many of how many failed (and how many were skipped; the list is also
+  in ``failed_runs.json``);
 * 130: interrupted by Ctrl-C, 143: terminated by SIGTERM; finished runs are kept
   either way (one line on stderr says so).
 """
@@ -24,14 +34,16 @@ from typing import Any, NoReturn
 
 from tqdm import tqdm
 
-from mpcbench import atomic, interrupt, registry
+from mpcbench import atomic, interrupt, registry, smoke
+from mpcbench.diskspace import on_full_disk
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
 from mpcbench.paths import check_output_dir, check_output_file
 from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
-from mpcbench.results import ResultsStore
+from mpcbench.results import ResultsStore, run_file
 from mpcbench.runner import execute
+from mpcbench.setups import check_setups
 from mpcbench.study import (
     SolverSpec,
     StudySpec,
@@ -46,8 +58,10 @@ from mpcbench.study import (
 EXIT_RUNS_FAILED = 3
 #: exit codes after Ctrl-C and after SIGTERM (128 + the signal number)
 EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
-EXIT_CODES = """exit codes: 0 every requested run finished; 2 invalid input (one line
-mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
+EXIT_CODES = """exit codes: 0 every requested run finished (runs of a backend marked
+on_setup_error = "skip" whose set-up failed are left out, named on stderr, and count as
+not failed); 2 invalid input, including a set-up failure of a backend not so marked (one
+line mpcbench: error: ...); 3 some runs failed (each listed on stderr as one line
 mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
 130 interrupted by Ctrl-C, 143 by SIGTERM (finished runs are kept)."""
 
@@ -62,20 +76,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for run in runs:  # fail early, before any work, on unknown names
         registry.solver(run.solver)
     runs = prepare(runs, force=args.force)
+    runs, skips = check_setups(runs, done=lambda run: run_file(output, run.run_id).exists())
+    for skip in skips:
+        print(skip.line, file=sys.stderr)
     store = ResultsStore(output)
     with folder_lock(output, wait=args.wait):
         print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
         outcome = execute(runs, store, executor=study.executor, workers=study.workers,
                           show_progress=not args.quiet, address=study.address)
         if outcome.finished:
-            write_report(output, figures=not args.no_figures)
+            with on_full_disk(output):
+                write_report(output, figures=not args.no_figures)
             print(tables_markdown(store))
             print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
                   file=sys.stderr)
+    skipped = sum(len(skip.run_ids) for skip in skips)
+    requested = outcome.requested + skipped
+    also = f", {skipped} skipped (solver set-up failed)" if skipped else ""
     if outcome.failed:
-        print(f"mpcbench: {len(outcome.failed)} of {outcome.requested} run(s) failed "
-              f"(listed in {output / 'failed_runs.json'})", file=sys.stderr)
+        print(f"mpcbench: {len(outcome.failed)} of {requested} run(s) failed "
+              f"(listed in {output / 'failed_runs.json'}){also}", file=sys.stderr)
         return EXIT_RUNS_FAILED
+    if skipped:
+        print(f"mpcbench: {skipped} of {requested} run(s) skipped (solver set-up failed, "
+              "on_setup_error = \"skip\"); every other run finished", file=sys.stderr)
     return 0
 
 
@@ -173,6 +197,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_list(args: argparse.Namespace) -> int:
     print("Formulations:")
     for name, entry in sorted(registry.plugins(registry.FORMULATIONS).items()):
+        if not registry.is_listed(entry):
+            continue
         if not entry.ok:
             print(f"  {name:12s} BROKEN: {entry.error}")
             continue
@@ -183,8 +209,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
         if hasattr(cls, "scenarios"):
             for scen, desc in cls.scenarios().items():
                 print(f"    scenario {scen:6s} {desc}")
-    print("Solvers:")
-    for name, ok, note in registry.solver_names():
+    print("Solvers:", flush=True)
+    for name, ok, note in smoke.solver_rows(recheck=args.recheck,
+                                            notify=lambda line: print(line, file=sys.stderr)):
         print(f"  {name:22s} {'available' if ok else 'unavailable':12s} {note}")
     return 0
 
@@ -241,7 +268,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
-    lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine")
+    lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine",
+                         description="A solver is listed as available when it sets up and "
+                         "solves one step of the canal 1D 1S problem (N = 5); the verdicts "
+                         "are cached in smoke.json in the compiled-code cache folder.")
+    lst.add_argument("--recheck", action="store_true",
+                     help="run the solvers' smoke checks again instead of using the cache")
     lst.set_defaults(func=_cmd_list)
     ol = sub.add_parser("openloop", help="open-loop benchmark of the study's solvers")
     ol.add_argument("study", nargs="?", help="study TOML file (default: the quick study)")
