@@ -55,6 +55,8 @@ def paired_difference(values: pd.Series, reference: pd.Series) -> Difference:
 def paired_t_interval(d: np.ndarray, level: float = LEVEL) -> tuple[float, float, float]:
     """``(mean, low, high)``: the Student-t interval of the mean of ``d`` (n ≥ 2)."""
     mean = float(np.mean(d))
+    if abs(mean) <= 1e-12 * float(np.max(np.abs(d))):
+        mean = 0.0  # differences that cancel up to rounding (0.95 − 1.05 = −0.1000…09)
     half = float(stats.t.ppf(0.5 + level / 2, d.size - 1) * np.std(d, ddof=1)
                  / np.sqrt(d.size))
     return mean, mean - half, mean + half

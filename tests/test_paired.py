@@ -113,3 +113,8 @@ def test_ranking_leaves_out_backends_without_the_measure():
     df.loc[df["solver_label"] == "B", "cost"] = np.nan
     r = ranking(df, "cost")
     assert list(r["solver"]) == ["A"] and list(r["runs"]) == [5]
+
+
+def test_differences_that_cancel_up_to_rounding_print_as_zero():
+    d = paired_difference(pd.Series([0.95, 0.25, 0.7]), pd.Series([1.05, 0.15, 0.7]))
+    assert d.mean == 0.0 and d.low < 0 < d.high
