@@ -26,9 +26,16 @@ def _save(fig, out: Path) -> Path:
 
 
 def _file_name(kind: str, cfg: dict, seed: bool = True) -> str:
-    """``<kind>_<scenario>_<solver>[_seed<n>].png`` of a run's configuration."""
+    """``<kind>_[<network>_]<scenario>_<solver>[_seed<n>].png`` of a run's configuration.
+
+    The network (a preset's name or a network file's stem) keeps the figures of runs on
+    different networks in one folder apart.
+    """
     tail = f"_seed{cfg['seed']}" if seed else ""
-    return f"{kind}_{cfg['scenario']}_{cfg['solver_label'].replace(':', '-')}{tail}.png"
+    network = (cfg.get("formulation_options") or {}).get("network")
+    head = f"{Path(str(network)).stem}_" if network else ""
+    name = f"{kind}_{head}{cfg['scenario']}_{cfg['solver_label']}{tail}"
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "-", name) + ".png"
 
 
 def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:

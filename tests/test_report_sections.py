@@ -238,3 +238,11 @@ def test_summary_of_runs_with_optimality_checks_keeps_the_reference_solver(tmp_p
     assert json.loads(saved["reference"].iloc[0]) == ["casadi:ipopt",
                                                       {"max_iter": 500, "tol": 1e-9}]
     assert len(saved) == len(df) == 2
+
+
+def test_figures_of_runs_on_two_networks_do_not_overwrite_each_other(tmp_path):
+    write_runs(tmp_path, thetas=(0.8,), seeds=(0,), network="1d")
+    write_runs(tmp_path, thetas=(0.8,), seeds=(0,), network="2d")
+    write_report(tmp_path, allow_mixed=True)
+    names = {p.name for p in (tmp_path / "figures").glob("run_*.png")}
+    assert {"run_1d_1S_casadi-ipopt_seed0.png", "run_2d_1S_casadi-ipopt_seed0.png"} <= names
