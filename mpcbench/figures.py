@@ -13,7 +13,7 @@ import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mpcbench.calibration import calibration_table, with_settings  # noqa: E402
-from mpcbench.metrics import true_columns  # noqa: E402
+from mpcbench.metrics import state_columns, true_columns  # noqa: E402
 from mpcbench.results import ResultsStore  # noqa: E402
 
 
@@ -53,7 +53,7 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.1 * len(panels)), sharex=True)
     ax = dict(zip(panels, axes, strict=True))
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(names)))
-    robot_cols = [f"state_{snames[i]}" for i in groups.get("robot_position", [])]
+    robot_cols = state_columns(snames, groups.get("robot_position", []))
     if robot_cols:
         for c in robot_cols:
             ax["robots"].plot(t, tr[c], label=c.removeprefix("state_"))
@@ -108,8 +108,7 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
 
 def _state_columns(meta: dict, group: str) -> list[str]:
     """Trace columns of the states in ``group`` (e.g. the predicted means), in order."""
-    names = meta["state_names"]
-    return [f"state_{names[i]}" for i in meta.get("state_groups", {}).get(group, [])]
+    return state_columns(meta["state_names"], meta.get("state_groups", {}).get(group, []))
 
 
 def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> Path:
@@ -120,7 +119,7 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
     names = meta["output_names"]
     upper, ref = np.array(meta["upper"]), np.array(meta["reference"])
     groups, snames = meta.get("state_groups", {}), meta["state_names"]
-    robot_cols = [f"state_{snames[i]}" for i in groups.get("robot_position", [])]
+    robot_cols = state_columns(snames, groups.get("robot_position", []))
     n_steps = min(len(t) for t in traces)
     t = traces[0]["time"].to_numpy()[:n_steps]
     rows = len(names) + (1 if robot_cols else 0)

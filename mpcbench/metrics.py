@@ -48,6 +48,11 @@ def output_columns(spec: MetricSpec, trace: pd.DataFrame) -> list[str]:
     return true_columns(spec.names, trace)
 
 
+def state_columns(state_names: Sequence[str], indices: Sequence[int]) -> list[str]:
+    """Trace columns ``state_<name>`` of the controller states at ``indices`` (a state group)."""
+    return [f"state_{state_names[i]}" for i in indices]
+
+
 def true_columns(names: Sequence[str], trace: pd.DataFrame) -> list[str]:
     """Trace columns ``true_<kind>_<name>`` holding the true outputs, in ``names`` order."""
     cols = []
@@ -88,9 +93,8 @@ def chance_metrics(chance: ChanceConstraint, names: Sequence[str], trace: pd.Dat
     ``p_i`` comes from the controller's state at each step (the mean and variance
     groups the chance constraint names), i.e. the first stage of the applied plan.
     """
-    means = trace[[f"state_{state_names[i]}" for i in state_groups[chance.mean_group]]]
-    variances = trace[[f"state_{state_names[i]}"
-                       for i in state_groups[chance.variance_group]]]
+    means = trace[state_columns(state_names, state_groups[chance.mean_group])]
+    variances = trace[state_columns(state_names, state_groups[chance.variance_group])]
     p = chance.probabilities(means.to_numpy(), variances.to_numpy())
     out = {f"predicted_violation_pct_{name}": float(100.0 * np.mean(1.0 - p[:, i]))
            for i, name in enumerate(names)}
@@ -127,7 +131,7 @@ def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, .
     out.update(assisted_metrics(trace))
     travel = 0.0
     for group in spec.travel_groups:
-        cols = [f"state_{state_names[i]}" for i in group]
+        cols = state_columns(state_names, group)
         pos = trace[cols].to_numpy()
         travel += float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     out["robot_travel"] = travel
@@ -157,7 +161,7 @@ def pools_visited(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str,
     """Whether some robot came within ``radius`` of each point during the run."""
     seen = np.zeros(len(points), dtype=bool)
     for group in spec.travel_groups:
-        pos = trace[[f"state_{state_names[i]}" for i in group]].to_numpy()
+        pos = trace[state_columns(state_names, group)].to_numpy()
         d = np.linalg.norm(pos[:, None, :] - points[None, :, : pos.shape[1]], axis=2)
         seen |= np.any(d <= radius, axis=0)
     return seen.tolist()

@@ -160,14 +160,11 @@ class CanalSettings:
         if not overrides:
             return self
         base = self
-        if isinstance(overrides, dict) and "regime" in overrides:
-            name = overrides["regime"]
-            if not isinstance(name, str) or name not in REGIMES:
-                raise ConfigError(f"canal setting 'regime' must be one of "
-                                  f"{', '.join(REGIMES)}, got {name!r}")
-            r = REGIMES[name]
-            base = replace(self, regime=name, disturbance_mean=r.disturbance_mean,
-                           disturbance_variance=r.disturbance_variance)
+        name = overrides.get("regime") if isinstance(overrides, dict) else None
+        regime = REGIMES.get(name) if isinstance(name, str) else None
+        if regime is not None:  # an unknown name fails in the checks below
+            base = replace(self, disturbance_mean=regime.disturbance_mean,
+                           disturbance_variance=regime.disturbance_variance)
         return with_strict_overrides(base, overrides, "canal")
 
     def as_dict(self) -> dict[str, Any]:

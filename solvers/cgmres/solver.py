@@ -434,12 +434,11 @@ class CgmresSolver:
         corrector stalls are another solver's work; the metrics count them apart
         (:func:`mpcbench.metrics.assisted_metrics`).
         """
-        spent = extras.get("reinit_time", 0.0)
-        if self.opts.init == "ipopt":
-            spent += extras.get("init_time", 0.0)
-        helped = extras.get("reinit", 0.0) > 0 or (self.opts.init == "ipopt"
-                                                   and "init_time" in extras)
-        return {"assisted": 1.0, "assisted_time": spent} if helped else {}
+        by_ipopt_init = self.opts.init == "ipopt" and "init_time" in extras
+        if not (by_ipopt_init or "reinit" in extras):
+            return {}
+        spent = extras.get("reinit_time", 0.0) + (extras["init_time"] if by_ipopt_init else 0.0)
+        return {"assisted": 1.0, "assisted_time": spent}
 
     def _reinit(self, out: dict[str, Any], plan: dict[str, Any], x0: np.ndarray,
                 p: np.ndarray, extras: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any]]:
