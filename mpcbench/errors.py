@@ -26,6 +26,10 @@ class UnknownPluginError(MpcbenchError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class UnknownVariantError(UnknownPluginError, ConfigError):
+    """A solver variant its backend does not offer (a name error and a bad option alike)."""
+
+
 class SolverUnavailableError(MpcbenchError, RuntimeError):
     """A solver backend exists but cannot run on this machine (missing package)."""
 

@@ -8,6 +8,10 @@ plan that claims success, ``fault:fail`` returns a failed status with a zero pla
 ``options["once"]``, a file path: misbehave only while that file does not exist
 (the first misbehaviour creates it), then act like ``fault:fail``: a fault that a
 retry gets past.
+
+Not an entry point: the test suite registers it (``tests/conftest.py`` sets
+:data:`mpcbench.registry.PLUGINS_ENV`, so worker processes and CLI subprocesses
+see it too); a script can call ``registry.register("fault", FaultSolver)``.
 """
 
 from __future__ import annotations
@@ -18,35 +22,34 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import Field
 
+from mpcbench.backend import Backend, SolveClock
+from mpcbench.options import BackendOptions
 from mpcbench.solution import Solution, Status
 
 
-class FaultSolver:
+class FaultOptions(BackendOptions):
+    seconds: float = Field(3600.0, ge=0)
+    """How long ``fault:hang`` sleeps in each solve."""
+    once: str | None = None
+    """A file path: misbehave only while it does not exist (the first misbehaviour
+    creates it), then act like ``fault:fail``."""
+
+
+class FaultSolver(Backend):
     family = "fault"
     variants = ("hang", "raise", "nan", "fail", "die")
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
     #: usable in studies, but not shown by ``mpcbench list``
     listed = False
+    Options = FaultOptions
 
-    def __init__(self, variant: str = "fail"):
-        self.variant = variant
-        self.name = f"fault:{variant}"
+    def prepare(self, transcription: Any, opts: FaultOptions) -> None:
+        self.once = None if opts.once is None else Path(opts.once)
 
-    @classmethod
-    def available_variants(cls) -> list[str]:
-        return list(cls.variants)
-
-    def setup(self, transcription: Any, options: dict[str, Any] | None = None) -> None:
-        self.nlp = transcription
-        self.seconds = float((options or {}).get("seconds", 3600.0))
-        once = (options or {}).get("once")
-        self.once = None if once is None else Path(once)
-
-    def reset(self) -> None:
-        pass
-
-    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
+    def solve_from(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None,
+                   clock: SolveClock) -> Solution:
         N, nx, nu = self.nlp.N, self.nlp.nx, self.nlp.nu
         variant = self.variant
         if self.once is not None:
@@ -55,7 +58,7 @@ class FaultSolver:
             else:
                 self.once.touch()
         if variant == "hang":
-            time.sleep(self.seconds)
+            time.sleep(self.opts.seconds)
         if variant == "raise":
             raise RuntimeError("injected backend bug")
         if variant == "die":

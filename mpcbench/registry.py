@@ -5,22 +5,35 @@ options, with ``build(scenario) -> Problem``); solver backends under
 ``mpcbench.solvers`` (a class taking the variant name, e.g. ``"ipopt"`` for
 ``casadi:ipopt``). A third-party package adds its own entry points; nothing in
 mpcbench changes. A plugin that fails to import is reported with its error and
-the others keep working. A plugin class with ``listed = False`` (e.g. the
-fault-injection backend for tests) works as usual but is left out of
-``mpcbench list``.
+the others keep working. A plugin class with ``listed = False`` works as usual but
+is left out of ``mpcbench list``.
+
+Plugins can also be registered without packaging them: :func:`register` adds one to
+this process (a backend defined in a test), and the environment variable
+:data:`PLUGINS_ENV` names ``group:name=module:attribute`` entries (separated by
+``;``, group ``solvers`` or ``formulations``) that every process loads — the CLI, the
+process-pool workers (spawned with the parent's environment) and subprocesses alike.
+The test suite registers its fault-injection backend (:mod:`mpcbench.faults`) so.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+import importlib
+import os
 from functools import cache
 from importlib.metadata import entry_points
 from typing import Any
 
-from mpcbench.errors import SolverUnavailableError, UnknownPluginError
+from mpcbench.errors import ConfigError, SolverUnavailableError, UnknownPluginError
 
 FORMULATIONS = "mpcbench.formulations"
 SOLVERS = "mpcbench.solvers"
+#: environment variable of plugins every process loads (see the module docstring)
+PLUGINS_ENV = "MPCBENCH_PLUGINS"
+_GROUPS = {"solvers": SOLVERS, "formulations": FORMULATIONS}
+#: plugins registered in this process, by group
+_registered: dict[str, dict[str, PluginEntry]] = {}
 
 
 @dataclass(frozen=True)
@@ -42,19 +55,67 @@ def is_listed(entry: PluginEntry) -> bool:
     return not entry.ok or getattr(entry.obj, "listed", True) is not False
 
 
+def _load(name: str, target: str, load: Any, provider: str | None = None) -> PluginEntry:
+    try:
+        return PluginEntry(name, target, load(), provider=provider)
+    except Exception as exc:  # noqa: BLE001 - any import failure is reported, not raised
+        return PluginEntry(name, target, error=f"{type(exc).__name__}: {exc}",
+                           provider=provider)
+
+
+def _attribute(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    obj = importlib.import_module(module)
+    for part in attr.split(".") if attr else ():
+        obj = getattr(obj, part)
+    return obj
+
+
 @cache
-def plugins(group: str) -> dict[str, PluginEntry]:
-    """Every plugin of ``group``, loaded; a broken one carries its import error."""
+def _entry_points(group: str) -> dict[str, PluginEntry]:
     out: dict[str, PluginEntry] = {}
     for ep in entry_points(group=group):
         dist = getattr(ep, "dist", None)
         provider = None if dist is None else f"{dist.metadata['Name']} {dist.version}"
-        try:
-            out[ep.name] = PluginEntry(ep.name, ep.value, ep.load(), provider=provider)
-        except Exception as exc:  # noqa: BLE001 - any import failure is reported, not raised
-            out[ep.name] = PluginEntry(ep.name, ep.value, error=f"{type(exc).__name__}: {exc}",
-                                       provider=provider)
+        out[ep.name] = _load(ep.name, ep.value, ep.load, provider)
     return out
+
+
+@cache
+def _from_environment(value: str, group: str) -> dict[str, PluginEntry]:
+    out: dict[str, PluginEntry] = {}
+    for item in filter(None, (part.strip() for part in value.split(";"))):
+        where, _, target = item.partition("=")
+        short, _, name = where.partition(":")
+        if short not in _GROUPS or not name or ":" not in target:
+            raise ConfigError(f"{PLUGINS_ENV}: entry {item!r} is not GROUP:NAME=MODULE:ATTRIBUTE "
+                              f"with GROUP one of {', '.join(_GROUPS)}")
+        if _GROUPS[short] == group:
+            out[name] = _load(name, target, lambda t=target: _attribute(t))
+    return out
+
+
+def plugins(group: str) -> dict[str, PluginEntry]:
+    """Every plugin of ``group``, loaded; a broken one carries its import error.
+
+    Entry points first, then :data:`PLUGINS_ENV`, then :func:`register` (a later
+    source replaces an earlier plugin of the same name).
+    """
+    return {**_entry_points(group), **_from_environment(os.environ.get(PLUGINS_ENV, ""), group),
+            **_registered.get(group, {})}
+
+
+def register(name: str, obj: Any, group: str = SOLVERS) -> None:
+    """Add plugin ``obj`` (a backend or formulation class) as ``name`` to this process."""
+    if group not in _GROUPS.values():
+        raise ConfigError(f"unknown plugin group {group!r}; use {SOLVERS} or {FORMULATIONS}")
+    target = f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', obj)}"
+    _registered.setdefault(group, {})[name] = PluginEntry(name, target, obj)
+
+
+def unregister(name: str, group: str = SOLVERS) -> None:
+    """Remove a plugin :func:`register` added (no error if there is none)."""
+    _registered.get(group, {}).pop(name, None)
 
 
 def _get(group: str, name: str, kind: str) -> Any:
@@ -80,19 +141,20 @@ def split_solver_name(name: str) -> tuple[str, str | None]:
     return family, (variant or None)
 
 
+def solver_class(family: str) -> Any:
+    """The backend class of solver family ``family`` (e.g. ``casadi``)."""
+    return _get(SOLVERS, family, "solver")
+
+
 def solver(name: str) -> Any:
     """A fresh solver backend for ``family:variant`` (e.g. ``casadi:ipopt``)."""
+    from mpcbench.backend import check_variant
+
     family, variant = split_solver_name(name)
-    cls = _get(SOLVERS, family, "solver")
-    variants = list(getattr(cls, "variants", ()))
-    if variant is None:
-        variant = variants[0] if variants else None
-    elif variants and variant not in variants:
-        raise UnknownPluginError(
-            f"unknown solver {name!r}; {family} offers: "
-            + ", ".join(f"{family}:{v}" for v in variants)
-        )
-    return cls(variant) if variant is not None else cls()
+    cls = solver_class(family)
+    if not getattr(cls, "variants", ()):
+        return cls()
+    return cls(check_variant(cls, variant))
 
 
 def solver_names() -> list[tuple[str, bool, str]]:

@@ -11,23 +11,27 @@ solution, primal *and* multipliers. Ipopt is told to trust that point
 into the interior, and to start its barrier parameter small (``mu_init = 1e-3``)
 since the point is already near-optimal; ``mu_strategy = monotone`` is the
 strategy that keeps a small initial µ. Any of these may be overridden by
-passing Ipopt option names in ``options``.
+passing Ipopt option names in ``options``. The shared options (:class:`CasadiOptions`)
+map onto the plugin's in :func:`_plugin_options`: ``time_limit`` is Ipopt's
+``max_wall_time``, ``tol`` the plugin's tolerance(s), ``verbose`` its log.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+from pydantic import ConfigDict
 
 from mpcbench import interrupt
+from mpcbench.backend import Backend, SolveClock
 from mpcbench.codegen import compile_source
-from mpcbench.errors import ConfigError, SolverUnavailableError
+from mpcbench.errors import ConfigError
+from mpcbench.options import TimeLimit, Tolerance, Verbose, WarmStart
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 
@@ -63,78 +67,84 @@ IPOPT_MPC_OPTIONS: dict[str, Any] = {
     "linear_solver": "mumps",
 }
 
-#: backend-level options (not passed to the plugin)
-BACKEND_OPTIONS = ("compiled", "warm_start", "time_limit")
+class CasadiOptions(TimeLimit, WarmStart, Tolerance, Verbose):
+    """Options of ``casadi:<plugin>``; any other name is an option of the plugin itself
+    (for Ipopt e.g. ``max_iter``, ``mu_init``), passed on unchanged."""
+
+    model_config = ConfigDict(extra="allow")
+
+    compiled: bool | None = None
+    """Generate the plugin's functions as C and compile them (cached); ``none``: as the
+    transcription is (compiled by default)."""
 
 
-def _plugin_options(plugin: str, user: dict[str, Any], nlp: Transcription) -> dict[str, Any]:
-    opts: dict[str, Any] = {"print_time": False, "record_time": True,
-                            "error_on_fail": False}
+#: the plugin option names of ``tol`` (plugins not named here get it only when it is set)
+TOL_NAMES = {"ipopt": ("tol",), "fatrop": ("tol",), "sqpmethod": ("tol_pr", "tol_du"),
+             "feasiblesqpmethod": ("tol_pr", "tol_du"), "blocksqp": ("opttol", "nlinfeastol")}
+
+
+def _plugin_options(plugin: str, opts: CasadiOptions, nlp: Transcription) -> dict[str, Any]:
+    """The nlpsol options: the shared options mapped onto the plugin's, its own passed on."""
+    user = dict(opts.model_extra or {})
+    if plugin in TOL_NAMES and ("tol" in opts.model_fields_set or plugin in ("ipopt", "fatrop")):
+        user.update(dict.fromkeys(TOL_NAMES[plugin], opts.tol))
+    elif "tol" in opts.model_fields_set:
+        user["tol"] = opts.tol
+    out: dict[str, Any] = {"print_time": opts.verbose, "record_time": True,
+                           "error_on_fail": False}
     if plugin == "ipopt":
-        ipopt = dict(IPOPT_MPC_OPTIONS)
-        ipopt.update(user)
-        if "time_limit" in user:
-            ipopt["max_wall_time"] = float(user["time_limit"])
-        for key in BACKEND_OPTIONS:
-            ipopt.pop(key, None)
-        opts["ipopt"] = ipopt
+        ipopt = {**IPOPT_MPC_OPTIONS, **({"print_level": 5} if opts.verbose else {}), **user}
+        if opts.time_limit is not None:
+            ipopt["max_wall_time"] = float(opts.time_limit)
+        out["ipopt"] = ipopt
     elif plugin == "fatrop":
-        fat = {"print_level": 0, "tol": 1e-6, "mu_init": 1e-2, "max_iter": 200}
-        fat.update({k: v for k, v in user.items() if k not in BACKEND_OPTIONS})
-        opts.update({
+        out.update({
             "structure_detection": "auto",
             "debug": False,
             "equality": [bool(lo == hi) for lo, hi in zip(nlp.lbg, nlp.ubg, strict=True)],
-            "fatrop": fat,
+            "fatrop": {"print_level": 0, "tol": 1e-6, "mu_init": 1e-2, "max_iter": 200, **user},
         })
     else:
-        opts.update({k: v for k, v in user.items() if k not in BACKEND_OPTIONS})
+        out.update(user)
         if plugin in ("sqpmethod", "feasiblesqpmethod"):
-            opts.setdefault("print_header", False)
-            opts.setdefault("print_iteration", False)
-            opts.setdefault("print_status", False)
-            opts.setdefault("qpsol", "qrqp")
-            opts.setdefault("qpsol_options", {"print_iter": False, "print_header": False,
-                                              "error_on_fail": False})
-    return opts
+            for key in ("print_header", "print_iteration", "print_status"):
+                out.setdefault(key, opts.verbose)
+            out.setdefault("qpsol", "qrqp")
+            out.setdefault("qpsol_options", {"print_iter": False, "print_header": False,
+                                             "error_on_fail": False})
+    return out
 
 
-class CasadiNlpSolver:
-    """An ``nlpsol`` plugin on the common NLP, warm-started from the shifted plan.
-
-    Options (all optional): ``compiled`` (default True), ``warm_start`` (True),
-    ``time_limit`` (s, Ipopt's ``max_wall_time``), and any option of the plugin
-    (for Ipopt e.g. ``tol``, ``max_iter``, ``mu_init``).
-    """
+class CasadiNlpSolver(Backend):
+    """An ``nlpsol`` plugin on the common NLP, warm-started from the shifted plan."""
 
     family = "casadi"
     variants = ("ipopt", "fatrop", "sqpmethod", "blocksqp")
+    #: other nlpsol plugins of CasADi, usable by name where this build has them
+    hidden_variants = ("bonmin", "knitro", "snopt", "worhp", "madnlp", "feasiblesqpmethod",
+                       "alpaqa", "ampl", "scpgen", "qrsqp")
     description = "CasADi nlpsol (Ipopt, fatrop, ...) on compiled functions"
+    Options = CasadiOptions
+    status_table = IPOPT_STATUS
+    suite = {"ipopt": {}, "fatrop": {}}
 
     def __init__(self, variant: str = "ipopt"):
-        if not ca.has_nlpsol(variant):
-            raise SolverUnavailableError(
-                f"CasADi has no nlpsol plugin {variant!r} on this machine; available here: "
-                + ", ".join(v for v in self.variants if ca.has_nlpsol(v))
-            )
-        self.variant = variant
-        self.name = f"casadi:{variant}"
+        super().__init__(variant)
         self._solver: ca.Function | None = None
         self._last: dict[str, np.ndarray] | None = None
 
     @classmethod
-    def available_variants(cls) -> list[str]:
-        return [v for v in cls.variants if ca.has_nlpsol(v)]
+    def unavailable(cls, variant: str) -> str | None:
+        if ca.has_nlpsol(variant):
+            return None
+        return (f"CasADi has no nlpsol plugin {variant!r} on this machine; available here: "
+                + ", ".join(cls.available_variants()))
 
     # ----------------------------------------------------------------- setup
-    def setup(self, transcription: Transcription, options: dict[str, Any] | None = None) -> None:
-        options = dict(options or {})
-        self.nlp = transcription
-        self.compiled = bool(options.get("compiled", transcription.compiled))
-        self.warm_start = bool(options.get("warm_start", True))
-        opts = _plugin_options(self.variant, options, transcription)
+    def prepare(self, transcription: Transcription, opts: CasadiOptions) -> None:
+        self.compiled = transcription.compiled if opts.compiled is None else opts.compiled
         try:
-            self._solver = self._make(opts)
+            self._solver = self._make(_plugin_options(self.variant, opts, transcription))
         except RuntimeError as exc:
             raise ConfigError(f"{self.name}: cannot set up the solver ({exc})") from None
         self._last = None
@@ -161,16 +171,9 @@ class CasadiNlpSolver:
         self._last = None
 
     # ----------------------------------------------------------------- solve
-    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
+    def solve_from(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None,
+                   clock: SolveClock) -> Solution:
         nlp = self.nlp
-        t0 = time.perf_counter()
-        x0 = np.asarray(x0, dtype=float).reshape(-1)
-        if not np.all(np.isfinite(x0)):
-            bad = [nlp.ocp.state_names[i] for i in np.flatnonzero(~np.isfinite(x0))]
-            X = np.tile(np.nan_to_num(x0), (nlp.N + 1, 1))
-            return Solution(X=X, U=np.zeros((nlp.N, nlp.nu)), status=Status.INVALID_INPUT,
-                            solve_time=time.perf_counter() - t0,
-                            extras={"message": f"non-finite initial state: {', '.join(bad)}"})
         if guess is None:
             guess = nlp.initial_guess(x0)
         w0 = nlp.pack(guess.X, guess.U)
@@ -178,19 +181,16 @@ class CasadiNlpSolver:
         args: dict[str, Any] = dict(
             x0=w0, p=nlp.param_vector(x0, p), lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg
         )
-        if self.warm_start and self._last is not None:
+        if self.opts.warm_start and self._last is not None:
             args["lam_x0"] = nlp.shift_w(self._last["lam_x"])
             args["lam_g0"] = nlp.shift_lam_g(self._last["lam_g"])
         try:
             res = self._solver(**args)
             stats = self._solver.stats()
         except RuntimeError as exc:  # a plugin that throws instead of reporting
-            interrupt.check()
-            X, U = guess.X, guess.U
-            return Solution(X=X, U=U, status=Status.NUMERICAL_ERROR,
-                            solve_time=time.perf_counter() - t0,
+            return Solution(X=guess.X, U=guess.U, status=Status.NUMERICAL_ERROR,
                             extras={"message": str(exc)[:200]})
-        elapsed = time.perf_counter() - t0
+        elapsed = clock.elapsed()
         interrupt.check()  # CasADi reports a Ctrl-C during the solve as a failure
         w = np.asarray(res["x"]).reshape(-1)
         status = self._status(stats, w)
@@ -208,8 +208,8 @@ class CasadiNlpSolver:
         if not np.all(np.isfinite(w)):
             return Status.NUMERICAL_ERROR
         ret = str(stats.get("return_status", ""))
-        if ret in IPOPT_STATUS:
-            return IPOPT_STATUS[ret]
+        if ret in self.status_table:
+            return self.map_status(ret)
         if stats.get("success", False):
             return Status.SUCCESS
         low = ret.lower()

@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from formulations.canal import CanalFormulation
+from mpcbench.registry import PLUGINS_ENV
 from mpcbench.transcription import Transcription
+
+#: the test-only fault-injection backend, registered in this process and in every one it
+#: starts (pool workers, CLI subprocesses): not an entry point of the package
+FAULT = "solvers:fault=mpcbench.faults:FaultSolver"
+os.environ[PLUGINS_ENV] = ";".join(filter(None, [os.environ.get(PLUGINS_ENV), FAULT]))
 
 #: a short horizon in the calm regime: the numerical tests were built on its instances
 SMALL = {"N": 8, "regime": "calm"}

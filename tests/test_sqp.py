@@ -188,10 +188,10 @@ def test_riccati_convexification_keeps_the_qp_solution(small):
     w, par = ref["w"], ref["par"]
     lam_g = ref["lam_g"] * (1 + 0.1 * rng.standard_normal(tr.ng))
     lin = s.ev.linearize(w, par)
-    act, _ = s._active(w, ref["lam_x"])
+    act, _ = s.step.active(w, ref["lam_x"])
     assert act.size > 0  # gate flows at zero
     dbar = 1e-2 * rng.standard_normal(act.size)
-    R = s.riccati
+    R = s.step.riccati
     hess = s.ev.hessian_nz(w, par, 1.0, lam_g)
     Px, dq = R.transform(hess, lin.jac_nz, -lin.g[R.dyn_rows], 1e-14, act, dbar, 10.0)
     assert R.n_modified_last == 0
@@ -241,7 +241,7 @@ def test_active_set_step_is_the_qp_solution(small):
     par, lam_g, lam_w = ref["par"], ref["lam_g"], ref["lam_x"]
     lin = s.ev.linearize(w, par)
     hess = s.ev.hessian_nz(w, par, 1.0, lam_g)
-    AS = s.active_set
+    AS = s.step.active_set
     args = (hess, lin.jac_nz, lin.grad_f, lin.g, tr.lbg - lin.g, tr.ubg - lin.g,
             tr.lbw - w, tr.ubw - w, w)
     step = AS.solve(*args, lam_w, lam_g, 1e-14, 1e-6, 1e-6, 1e-11)
@@ -261,10 +261,10 @@ def test_active_set_step_is_the_qp_solution(small):
     np.testing.assert_allclose(step.lam_g, sol[n : n + m], atol=1e-9)
     np.testing.assert_allclose(step.lam_w[fixed], sol[n + m :], atol=1e-9)
     # OSQP on the convexified QP (nothing modified: the same QP)
-    qp = s._qp(w, par, lin, lam_g, 1e-14, lam_w, hess)
-    assert s.riccati.n_modified_last == 0
-    res = s.qp_backend.solve(qp, None, lam_g, lam_w)
-    s._recover(res)
+    qp = s.step.build(w, par, lin, lam_g, 1e-14, lam_w, hess)
+    assert s.step.riccati.n_modified_last == 0
+    res = s.step.qp_backend.solve(qp, None, lam_g, lam_w)
+    s.step.recover(res)
     assert res.status == QpStatus.SOLVED
     # OSQP (ADMM) is inexact along the uncosted, curvature-free x_N directions: compare
     # the QP objective (the step may only be better) and the multipliers
@@ -510,12 +510,12 @@ def test_rti_keeps_iterating_after_a_failed_qp(small):
     sol = s.solve(states[0], None, None)
     assert sol.extras.get("rti_initial_sqp") == 1.0
     good = sol.shifted()
-    real_solve = s.qp_backend.solve
+    real_solve = s.step.qp_backend.solve
     n, m = tr.n_w, tr.ng
-    s.qp_backend.solve = lambda *a, **k: QpResult(np.zeros(n), np.zeros(m), np.zeros(n),
+    s.step.qp_backend.solve = lambda *a, **k: QpResult(np.zeros(n), np.zeros(m), np.zeros(n),
                                                   QpStatus.FAILED, message="injected")
     assert not s.solve(states[0], None, good).status.ok
-    s.qp_backend.solve = real_solve
+    s.step.qp_backend.solve = real_solve
     nxt = s.solve(states[0], None, good.shifted())
     assert nxt.status.ok and nxt.iterations == 1
     assert "rti_initial_sqp" not in nxt.extras
@@ -526,10 +526,10 @@ def test_infeasible_qp_is_reported_not_raised(small, variant):
     _, tr, _, _ = small
     s = SqpSolver(variant)
     s.setup(tr, {"fast_path": False})
-    backend = s.qp_backend
+    backend = s.step.qp_backend
     assert isinstance(backend, QpsolversBackend if variant == "clarabel" else HpipmBackend)
     n, m = tr.n_w, tr.ng
-    qp = QpData(Px=np.ones(s.conv.nnz), q=np.zeros(n), Ax=np.ones(s.ev.jac_pattern[0].size),
+    qp = QpData(Px=np.ones(s.step.conv.nnz), q=np.zeros(n), Ax=np.ones(s.ev.jac_pattern[0].size),
                 lg=np.zeros(m), ug=np.zeros(m), lb=np.ones(n), ub=-np.ones(n))
     res = backend.solve(qp, None, None, None)
     assert res.status in (QpStatus.INFEASIBLE, QpStatus.FAILED)
@@ -656,8 +656,8 @@ def test_eigenvalue_floor_cap_is_relaxed_after_the_first_iterations(small):
     s.setup(tr, {"regularization": 1e-8, "regularization_start": 1e-5,
                  "regularization_switch": 15, "regularization_min": 1e-14})
     big, tiny = SimpleNamespace(max=1.0), SimpleNamespace(max=1e-9)
-    assert s._delta(big, 0) == 1e-5 and s._delta(tiny, 14) == 1e-5
-    assert s._delta(big, 15) == 1e-8
-    assert s._delta(tiny, 15) == 1e-9  # vanishes with the KKT residual
+    assert s.step.delta(big, 0) == 1e-5 and s.step.delta(tiny, 14) == 1e-5
+    assert s.step.delta(big, 15) == 1e-8
+    assert s.step.delta(tiny, 15) == 1e-9  # vanishes with the KKT residual
     s.setup(tr, {"regularization": 1e-8, "regularization_start": "none"})
-    assert s._delta(big, 0) == 1e-8 and s._delta(tiny, 0) == 1e-9
+    assert s.step.delta(big, 0) == 1e-8 and s.step.delta(tiny, 0) == 1e-9

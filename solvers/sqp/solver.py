@@ -42,33 +42,19 @@ Extras per solve: ``t_linearize``, ``t_qp_build``, ``t_qp_solve``,
 
 from __future__ import annotations
 
-import contextlib
 import time
-from typing import Any
 
 import numpy as np
 
-from mpcbench.errors import ConfigError, SolverUnavailableError
+from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.kkt import KktResidual, kkt_from_arrays
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
-from solvers.sqp.active_set import RiccatiActiveSet
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
-from solvers.sqp.hessian import BlockConvexifier
-from solvers.sqp.hpipm import HpipmBackend, hpipm_available
+from solvers.sqp.merit import MeritLineSearch
 from solvers.sqp.options import SqpOptions
-from solvers.sqp.qp import (
-    ClarabelFastBackend,
-    FallbackQpBackend,
-    OsqpFastBackend,
-    QpData,
-    QpResult,
-    QpsolversBackend,
-    QpStatus,
-    QpStructure,
-    preset_settings,
-)
-from solvers.sqp.riccati import RiccatiConvexifier, StructureError
+from solvers.sqp.qp import QpStatus
+from solvers.sqp.step import QpStep, qp_solvers_available
 
 QP_STATUS = {
     QpStatus.MAX_ITER: Status.NUMERICAL_ERROR,
@@ -79,18 +65,13 @@ QP_STATUS = {
 TIMERS = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 
 
-def _qpsolvers_available() -> list[str]:
-    """QP solvers reachable here: qpsolvers' and HPIPM (through CasADi's ``conic``)."""
-    try:
-        import qpsolvers
-        names = list(qpsolvers.available_solvers)
-    except ImportError:
-        names = []
-    return names + (["hpipm"] if hpipm_available() else [])
+class SqpSolver(Backend):
+    """Full SQP with QP subproblems solved by a ``qpsolvers`` solver (see module doc).
 
-
-class SqpSolver:
-    """Full SQP with QP subproblems solved by a ``qpsolvers`` solver (see module doc)."""
+    Phases: the QP step (:class:`~solvers.sqp.step.QpStep`), the merit line search
+    (:class:`~solvers.sqp.merit.MeritLineSearch`); this class holds the iteration and
+    the warm start between solves.
+    """
 
     family = "sqp"
     #: ``highs`` is not offered: HiGHS' QP solver (through qpsolvers 4.13, HiGHS
@@ -101,80 +82,35 @@ class SqpSolver:
     variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "hpipm")
     description = ("SQP (convexified exact Hessian, l1-merit line search) with qpsolvers "
                    "or HPIPM QPs")
+    Options = SqpOptions
+    capabilities = Capabilities()
+    status_table = QP_STATUS
+    suite = {"osqp": {"preset": "mpc"}}
 
     def __init__(self, variant: str = "osqp"):
-        if variant not in self.variants:
-            raise ConfigError(f"unknown QP solver {variant!r} for {self.family}; use one of "
-                              + ", ".join(self.variants))
-        if variant not in _qpsolvers_available():
-            raise SolverUnavailableError(
-                f"{self.family}:{variant} needs the QP solver {variant!r}, which is not "
-                f"installed here; available: {', '.join(self.available_variants())}")
-        self.variant = variant
-        self.name = f"{self.family}:{variant}"
+        super().__init__(variant)
         self._last: dict[str, np.ndarray] | None = None
         self._resume: dict[str, np.ndarray] | None = None
         self._start_lams: dict[str, np.ndarray] | None = None
 
     @classmethod
+    def unavailable(cls, variant: str) -> str | None:
+        if variant in qp_solvers_available():
+            return None
+        return (f"needs the QP solver {variant!r}, which is not installed here; "
+                f"available: {', '.join(cls.available_variants())}")
+
+    @classmethod
     def available_variants(cls) -> list[str]:
-        have = set(_qpsolvers_available())
+        have = set(qp_solvers_available())
         return [v for v in cls.variants if v in have]
 
     # ----------------------------------------------------------------- setup
-    #: option defaults of this family (on top of :class:`SqpOptions`)
-    family_defaults: dict[str, Any] = {}
-
-    def setup(self, transcription: Transcription, options: dict[str, Any] | None = None) -> None:
-        self.opts = SqpOptions.from_dict({**self.family_defaults, **(options or {})},
-                                         self.name)
-        self.nlp = nlp = transcription
-        self.ev = NlpEvaluator(nlp)
-        self.riccati: RiccatiConvexifier | None = None
-        #: path inequalities per stage (layout of the transcription)
-        self.n_path = n_path = (nlp.ng - nlp.nx * (nlp.N + 1)) // nlp.N
-        if self.opts.convexify == "riccati":
-            with contextlib.suppress(StructureError):  # not stage-wise: block clipping
-                self.riccati = RiccatiConvexifier(
-                    nlp.N, nlp.nx, nlp.nu, n_path, self.ev.hess_sparsity,
-                    nlp.functions["jac_g"].sparsity_out(0))
-        self.conv = (self.riccati if self.riccati is not None else
-                     BlockConvexifier(self.ev.hess_sparsity,
-                                      "clip" if self.opts.convexify == "riccati"
-                                      else self.opts.convexify, self.opts.regularization))
-        j_idx, j_ptr, _ = self.ev.jac_pattern
-        self.structure = QpStructure(nlp.n_w, nlp.ng, self.conv.P_indices, self.conv.P_indptr,
-                                     j_idx, j_ptr)
-        self.active_set: RiccatiActiveSet | None = None
-        if self.riccati is not None and self.opts.active_set_step and self.family == "sqp":
-            self.active_set = RiccatiActiveSet(self.riccati, nlp.lbw, nlp.ubw, n_path)
-        self.qp_backend = self._make_backend()
-        if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
-            self.qp_backend.accept_max_iter = (self.family == "sqp" and self.opts.accept_inexact_qp
-                                               and self.opts.globalization == "merit")
+    def prepare(self, transcription: Transcription, opts: SqpOptions) -> None:
+        self.ev = NlpEvaluator(transcription)
+        self.step = QpStep(transcription, self.ev, opts, self.family, self.variant, self.name)
+        self.merit = MeritLineSearch(transcription, self.ev, opts)
         self._last = None
-
-    def _make_backend(self):
-        primary = self._qp_backend_for(self.variant, dict(self.opts.qp))
-        second = self.opts.qp_fallback
-        if second is None or second == self.variant:
-            return primary
-        if second not in _qpsolvers_available():
-            raise ConfigError(f"{self.name}: qp_fallback {second!r} is not installed; "
-                              f"available: {', '.join(_qpsolvers_available())}")
-        return FallbackQpBackend(primary, self._qp_backend_for(second, {}))
-
-    def _qp_backend_for(self, solver: str, user: dict[str, Any]):
-        """The QP backend of ``solver`` with the preset's settings and ``user``'s on top."""
-        opts, s, nlp = self.opts, self.structure, self.nlp
-        qp = {**preset_settings(opts.preset, self.family, solver), **user}
-        if solver == "hpipm":  # always on the fixed patterns (no qpsolvers path)
-            return HpipmBackend(s, qp, nlp.N, nlp.nx, nlp.nu, self.n_path)
-        if opts.fast_path and solver == "osqp":
-            return OsqpFastBackend(s, qp)
-        if opts.fast_path and solver == "clarabel":
-            return ClarabelFastBackend(s, qp, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
-        return QpsolversBackend(solver, s, qp)
 
     def reset(self) -> None:
         """Forget every run-specific state: multipliers and the QP solver's workspace.
@@ -184,9 +120,7 @@ class SqpSolver:
         runs before it (``tests/test_reset.py``).
         """
         self._last = self._resume = self._start_lams = None
-        self.qp_backend.reset()
-        if self.active_set is not None:
-            self.active_set.reset()
+        self.step.reset()
 
     # ----------------------------------------------------------------- pieces
     def _start(self, x0: np.ndarray, guess: Solution | None, set_x0: bool
@@ -217,130 +151,14 @@ class SqpSolver:
             self._start_lams = None
         return w, lam_g, lam_w, warm
 
-    def _kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
-             lam_w: np.ndarray) -> KktResidual:
+    def kkt(self, w: np.ndarray, lin: Linearization, lam_g: np.ndarray,
+            lam_w: np.ndarray) -> KktResidual:
+        """The KKT residual of the NLP at ``(w, λ_g, λ_w)`` (:mod:`mpcbench.kkt`)."""
         nlp = self.nlp
         return kkt_from_arrays(w, lin.g, lin.grad_f, self.ev.jac_view(lin.jac_nz), lam_g,
                                lam_w, nlp.lbg, nlp.ubg, nlp.lbw, nlp.ubw)
 
-    def _active(self, w: np.ndarray, lam_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Variables predicted at a bound (multiplier of the right sign, at the bound)."""
-        nlp, o = self.nlp, self.opts
-        up = (lam_w > o.active_multiplier) & (nlp.ubw - w <= o.active_distance)
-        lo = (lam_w < -o.active_multiplier) & (w - nlp.lbw <= o.active_distance)
-        idx = np.flatnonzero(up | lo)
-        dbar = np.where(up[idx], nlp.ubw[idx], nlp.lbw[idx]) - w[idx]
-        return idx, dbar
-
-    def _hessian(self, w: np.ndarray, par: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
-        lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
-        return self.ev.hessian_nz(w, par, 1.0, lam)
-
-    def _qp(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
-            lam_g: np.ndarray, delta: float | None = None,
-            lam_w: np.ndarray | None = None, hess: np.ndarray | None = None) -> QpData:
-        nlp, o = self.nlp, self.opts
-        if hess is None:
-            hess = self._hessian(w, par, lam_g)
-        q = lin.grad_f
-        self._act = None
-        if self.riccati is not None:
-            delta = o.regularization if delta is None else delta
-            act = dbar = None
-            if o.active_curvature > 0 and lam_w is not None:
-                act, dbar = self._active(w, lam_w)
-                self._act = (act, dbar)
-            Px, dq = self.riccati.transform(hess, lin.jac_nz, -lin.g[self.riccati.dyn_rows],
-                                            delta, act, dbar, o.active_curvature)
-            q = q + dq
-        else:
-            Px = self.conv.convexify(hess)
-        return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
-                      ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
-
-    def _active_set_step(self, w: np.ndarray, lin: Linearization, hess: np.ndarray,
-                         lam_g: np.ndarray, lam_w: np.ndarray, delta: float,
-                         kkt: KktResidual) -> QpResult | None:
-        """The QP's solution by a Riccati sweep on the guessed active set, if it passes.
-
-        See :mod:`solvers.sqp.active_set`; ``None`` sends the QP to the QP solver.
-        The KKT test of the QP runs at ``min(1e-9, 1e-3 · KKT residual)``, so the
-        step is exact relative to the accuracy the SQP still needs.
-        """
-        if self.active_set is None:
-            return None
-        nlp, o = self.nlp, self.opts
-        t0 = time.perf_counter()
-        row_values = None
-        if self.n_path:
-            def row_values(d: np.ndarray) -> np.ndarray:
-                return self.ev.jac_view(lin.jac_nz) @ d
-        step = self.active_set.solve(
-            hess, lin.jac_nz, lin.grad_f, lin.g, nlp.lbg - lin.g, nlp.ubg - lin.g,
-            nlp.lbw - w, nlp.ubw - w, w, lam_w, lam_g, delta, o.active_distance,
-            o.active_multiplier, min(1e-9, 1e-3 * kkt.max), row_values)
-        if step.d is None:
-            return None
-        return QpResult(step.d, step.lam_g, step.lam_w, QpStatus.SOLVED, step.sweeps,
-                        t_solve=time.perf_counter() - t0, info={"active_set": 1.0})
-
-    def _recover(self, res) -> None:
-        """Multipliers of the original QP (the Riccati convexification shifts them)."""
-        if self.riccati is not None and res.status.usable:
-            res.lam_g = self.riccati.recover(res.lam_g, res.d)
-            if self._act is not None:
-                res.lam_w = self.riccati.recover_bounds(res.lam_w, res.d, *self._act,
-                                                        self.opts.active_curvature)
-
-    def _delta(self, kkt: KktResidual, iteration: int) -> float:
-        """Eigenvalue floor: vanishes with the KKT residual (option ``adaptive_regularization``).
-
-        In a solve's first ``regularization_switch`` iterations it is
-        ``regularization_start`` (not tied to the KKT residual: a warm start's small
-        residual would otherwise bring back the slow floor).
-        """
-        o = self.opts
-        if not o.adaptive_regularization:
-            return o.regularization
-        if o.regularization_start is not None and iteration < o.regularization_switch:
-            return o.regularization_start
-        return max(o.regularization_min, min(o.regularization, kkt.max))
-
-    def _violation(self, g: np.ndarray) -> float:
-        nlp = self.nlp
-        return float(np.sum(np.maximum(nlp.lbg - g, 0.0)) + np.sum(np.maximum(g - nlp.ubg, 0.0)))
-
-    def _line_search(self, w: np.ndarray, par: np.ndarray, lin: Linearization, d: np.ndarray,
-                     nu: float, exact: bool = True) -> tuple[float, bool]:
-        """Armijo backtracking on the ℓ1 merit function; ``(α, success)``.
-
-        A step that is not a descent direction is taken in full when its QP was
-        solved (a point near a solution), and otherwise (an inexact QP) only where
-        it does not increase the merit function.
-        """
-        o = self.opts
-        phi0 = lin.f + nu * self._violation(lin.g)
-        slope = float(lin.grad_f @ d) - nu * self._violation(lin.g)
-        # non-monotone (watchdog-style) reference: the largest merit value of the
-        # last ``nonmonotone`` iterates, which lets full steps through where the
-        # monotone test would cut them (Maratos effect of the nonlinear dynamics)
-        self._merit_hist.append(phi0)
-        phi_ref = max(self._merit_hist[-o.nonmonotone:]) if o.nonmonotone > 1 else phi0
-        if slope >= 0:
-            if exact:
-                return 1.0, True
-            slope = 0.0
-        alpha = 1.0
-        nlp = self.nlp
-        while alpha >= o.min_step:
-            wt = np.clip(w + alpha * d, nlp.lbw, nlp.ubw)
-            phi = self.ev.objective(wt, par) + nu * self._violation(self.ev.constraints(wt, par))
-            if np.isfinite(phi) and phi <= phi_ref + o.armijo * alpha * slope + 1e-14 * abs(phi0):
-                return alpha, True
-            alpha *= o.backtrack
-        return alpha, False
-
-    def _solution(self, w, lam_g, lam_w, status, iters, t0, timers, extras, cost=None):
+    def _solution(self, w, lam_g, lam_w, status, iters, clock, timers, extras, cost=None):
         nlp = self.nlp
         X, U = nlp.unpack(w)
         finite = bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam_g))
@@ -352,47 +170,32 @@ class SqpSolver:
             self._last = self._start_lams
             self._resume = ({"w": w.copy(), "lam_g": lam_g.copy(), "lam_w": lam_w.copy()}
                             if finite else None)
-        total = time.perf_counter() - t0
+        total = clock.elapsed()
         extras = {**timers, **extras, "t_total": total}
         return Solution(X=X, U=U, status=status, iterations=iters, solve_time=total,
                         cost=float("nan") if cost is None else float(cost),
                         multipliers={"lam_g": lam_g, "lam_x": lam_w}, extras=extras)
 
-    def _invalid(self, x0: np.ndarray, t0: float) -> Solution | None:
-        if np.all(np.isfinite(x0)) and x0.size == self.nlp.nx:
-            return None
-        nlp = self.nlp
-        X = np.tile(np.nan_to_num(x0.reshape(-1)[: nlp.nx]) if x0.size == nlp.nx
-                    else np.zeros(nlp.nx), (nlp.N + 1, 1))
-        return Solution(X=X, U=np.zeros((nlp.N, nlp.nu)), status=Status.INVALID_INPUT,
-                        solve_time=time.perf_counter() - t0,
-                        extras={"message": f"initial state must be {nlp.nx} finite numbers"})
-
     # ----------------------------------------------------------------- solve
-    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
-        t0 = time.perf_counter()
-        x0 = np.asarray(x0, dtype=float).reshape(-1)
-        bad = self._invalid(x0, t0)
-        if bad is not None:
-            return bad
+    def solve_from(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None,
+                   clock: SolveClock) -> Solution:
         w, lam_g, lam_w, _ = self._start(x0, guess, set_x0=True)
-        return self._sqp(w, lam_g, lam_w, self.nlp.param_vector(x0, p), t0)
+        return self._sqp(w, lam_g, lam_w, self.nlp.param_vector(x0, p), clock)
 
     def _sqp(self, w: np.ndarray, lam_g: np.ndarray, lam_w: np.ndarray, par: np.ndarray,
-             t0: float) -> Solution:
+             clock: SolveClock) -> Solution:
         o, nlp, ev = self.opts, self.nlp, self.ev
         timers = dict.fromkeys(TIMERS, 0.0)
         qp_iters, nu, it, kkt, active_set_steps = 0, 0.0, 0, None, 0
         status, cost = Status.MAX_ITER, float("nan")
         lin = None
-        d_prev = None
-        self._merit_hist: list[float] = []
+        self.merit.start()
         message = ""
         while True:
             ta = time.perf_counter()
             try:
                 lin = ev.linearize(w, par)
-                kkt = self._kkt(w, lin, lam_g, lam_w)
+                kkt = self.kkt(w, lin, lam_g, lam_w)
             except RuntimeError:  # evaluation error inside CasADi
                 status = Status.NUMERICAL_ERROR
                 break
@@ -404,40 +207,27 @@ class SqpSolver:
             if kkt.max <= o.tol:
                 status = Status.SUCCESS
                 break
-            out_of_time = o.time_limit is not None and time.perf_counter() - t0 > o.time_limit
+            out_of_time = clock.expired()
             if it >= o.max_iter or out_of_time:
                 fail = Status.TIME_LIMIT if out_of_time else Status.MAX_ITER
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else fail
                 break
-            tb = time.perf_counter()
-            delta = self._delta(kkt, it)
-            hess = self._hessian(w, par, lam_g)
-            res = self._active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
-            if res is None:  # the QP solver
-                qp = self._qp(w, par, lin, lam_g, delta, lam_w, hess)
-                t_hess = time.perf_counter() - tb
-                res = self.qp_backend.solve(qp, d_prev, lam_g if o.warm_start else None,
-                                            lam_w if o.warm_start else None)
-                self._recover(res)
-                res.t_build += t_hess
-            else:
-                active_set_steps += 1
+            res = self.step.step(w, par, lin, lam_g, lam_w, kkt, it)
+            active_set_steps += int("active_set" in res.info)
             timers["t_qp_build"] += res.t_build
             timers["t_qp_solve"] += res.t_solve
             qp_iters += res.iterations
             it += 1
             if not res.status.usable:
                 status = (Status.ACCEPTABLE if kkt.max <= o.acceptable_tol
-                          else QP_STATUS[res.status])
+                          else self.map_status(res.status))
                 message = f"QP {res.status.value}: {res.message}"
                 break
             tc = time.perf_counter()
             alpha, ok = 1.0, True
             if o.globalization == "merit":
-                need = (1.0 + o.penalty_margin) * float(np.max(np.abs(res.lam_g), initial=0.0))
-                nu = max(need, 0.5 * (nu + need)) if o.penalty_update == "powell" \
-                    else max(nu, need)
-                alpha, ok = self._line_search(w, par, lin, res.d, nu,
+                nu = self.merit.penalty(nu, res.lam_g)
+                alpha, ok = self.merit.search(w, par, lin, res.d, nu,
                                               res.status == QpStatus.SOLVED)
             timers["t_globalize"] += time.perf_counter() - tc
             if not ok:
@@ -447,14 +237,13 @@ class SqpSolver:
             w = np.clip(w + alpha * res.d, nlp.lbw, nlp.ubw)
             lam_g = lam_g + alpha * (res.lam_g - lam_g)
             lam_w = lam_w + alpha * (res.lam_w - lam_w)
-            d_prev = None
         extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu,
                                     "active_set_steps": float(active_set_steps)}
         if kkt is not None:
             extras.update(kkt.as_dict())
         if message:
             extras["message"] = message  # type: ignore[assignment]
-        return self._solution(w, lam_g, lam_w, status, it, t0, timers, extras, cost)
+        return self._solution(w, lam_g, lam_w, status, it, clock, timers, extras, cost)
 
 
 class SqpRtiSolver(SqpSolver):
@@ -466,19 +255,16 @@ class SqpRtiSolver(SqpSolver):
     #: block-wise clipping: one undamped step per sample, so the more conservative
     #: curvature (no line search to catch an over-long exact-Newton step along the
     #: flat robot-effort direction) and the cheaper preparation
-    family_defaults = {"convexify": "clip", "qp_fallback": "clarabel"}
+    option_defaults = {"convexify": "clip", "qp_fallback": "clarabel"}
+    suite = {"osqp": {"preset": "mpc"}, "clarabel": {"preset": "mpc"}}
 
-    def solve(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None) -> Solution:
-        t0 = time.perf_counter()
-        x0 = np.asarray(x0, dtype=float).reshape(-1)
-        bad = self._invalid(x0, t0)
-        if bad is not None:
-            return bad
+    def solve_from(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None,
+                   clock: SolveClock) -> Solution:
         nlp, ev, o = self.nlp, self.ev, self.opts
         w, lam_g, lam_w, warm = self._start(x0, guess, set_x0=False)
         if not warm and o.rti_initial_sqp:
             w[: nlp.nx] = x0
-            sol = self._sqp(w, lam_g, lam_w, nlp.param_vector(x0, p), t0)
+            sol = self._sqp(w, lam_g, lam_w, nlp.param_vector(x0, p), clock)
             sol.extras["rti_initial_sqp"] = 1.0
             return sol
         timers = dict.fromkeys(TIMERS, 0.0)
@@ -488,12 +274,13 @@ class SqpRtiSolver(SqpSolver):
         try:
             lin = ev.linearize(w, par)
         except RuntimeError:
-            return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, t0, timers, {})
+            return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, clock, timers,
+                                  {})
         tb = time.perf_counter()
-        qp = self._qp(w, par, lin, lam_g, None, lam_w)
+        qp = self.step.build(w, par, lin, lam_g, None, lam_w)
         t_load = 0.0
-        if hasattr(self.qp_backend, "prepare"):  # OSQP: matrices (and factorisation) now
-            t_load = self.qp_backend.prepare(qp)
+        if hasattr(self.step.qp_backend, "prepare"):  # OSQP: matrices (and factorisation) now
+            t_load = self.step.qp_backend.prepare(qp)
         tc = time.perf_counter()
         timers["t_linearize"] = tb - ta
         timers["t_qp_build"] = tc - tb - t_load
@@ -504,9 +291,7 @@ class SqpRtiSolver(SqpSolver):
         qp.ug = qp.ug.copy()
         qp.lg[: nlp.nx] += delta0
         qp.ug[: nlp.nx] += delta0
-        res = self.qp_backend.solve(qp, None, lam_g if o.warm_start else None,
-                                    lam_w if o.warm_start else None)
-        self._recover(res)
+        res = self.step.solve_qp(qp, None, lam_g, lam_w)
         td = time.perf_counter()
         timers["t_qp_build"] += res.t_build
         timers["t_qp_solve"] += res.t_solve
@@ -516,14 +301,14 @@ class SqpRtiSolver(SqpSolver):
             extras.update(assisted=1.0, assisted_time=res.info.get("fallback_time", 0.0))
         if not res.status.usable:
             extras["message"] = f"QP {res.status.value}: {res.message}"  # type: ignore
-            return self._solution(w, lam_g, lam_w, QP_STATUS[res.status], 1, t0, timers,
-                                  extras)
+            return self._solution(w, lam_g, lam_w, self.map_status(res.status), 1, clock,
+                                  timers, extras)
         w = np.clip(w + res.d, nlp.lbw, nlp.ubw)
         lam_g, lam_w = res.lam_g, res.lam_w
         par = nlp.param_vector(x0, p)
         cost = ev.objective(w, par)
-        sol = self._solution(w, lam_g, lam_w, Status.SUCCESS, 1, t0, timers, extras, cost)
+        sol = self._solution(w, lam_g, lam_w, Status.SUCCESS, 1, clock, timers, extras, cost)
         if o.report_kkt:
             lin = ev.linearize(w, par)
-            sol.extras.update(self._kkt(w, lin, lam_g, lam_w).as_dict())
+            sol.extras.update(self.kkt(w, lin, lam_g, lam_w).as_dict())
         return sol

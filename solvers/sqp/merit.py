@@ -1,0 +1,66 @@
+"""Globalisation of the full SQP: the ℓ1 merit function and its backtracking line search.
+
+``φ(w) = f(w) + ν ‖c(w)‖₁`` with ``c`` the constraint violations; the penalty is kept
+at ``ν >= (1 + margin) ‖λ_QP‖_∞`` (Powell's rule or monotone, Nocedal & Wright §18.3),
+which makes the SQP step a descent direction of ``φ``; the Armijo condition
+``φ(w + αd) <= φ_ref + η α (∇fᵀd − ν ‖c(w)‖₁)`` is tested against the largest merit
+value of the last ``nonmonotone`` iterates (a watchdog-style reference that lets full
+steps through where the nonlinear dynamics would make the monotone test cut them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mpcbench.transcription import Transcription
+from solvers.sqp.evaluator import Linearization, NlpEvaluator
+from solvers.sqp.options import SqpOptions
+
+
+class MeritLineSearch:
+    """The ℓ1 merit function of one NLP and the line search on it, one solve at a time."""
+
+    def __init__(self, nlp: Transcription, ev: NlpEvaluator, opts: SqpOptions):
+        self.nlp, self.ev, self.opts = nlp, ev, opts
+        self.history: list[float] = []
+
+    def start(self) -> None:
+        """A new solve: forget the merit values of the previous one."""
+        self.history = []
+
+    def violation(self, g: np.ndarray) -> float:
+        """``‖c(w)‖₁``: how far the constraint values ``g`` lie outside ``[lbg, ubg]``."""
+        nlp = self.nlp
+        return float(np.sum(np.maximum(nlp.lbg - g, 0.0)) + np.sum(np.maximum(g - nlp.ubg, 0.0)))
+
+    def penalty(self, nu: float, lam_qp: np.ndarray) -> float:
+        """The penalty after a QP with multipliers ``lam_qp`` (option ``penalty_update``)."""
+        o = self.opts
+        need = (1.0 + o.penalty_margin) * float(np.max(np.abs(lam_qp), initial=0.0))
+        return max(need, 0.5 * (nu + need)) if o.penalty_update == "powell" else max(nu, need)
+
+    def search(self, w: np.ndarray, par: np.ndarray, lin: Linearization, d: np.ndarray,
+               nu: float, exact: bool = True) -> tuple[float, bool]:
+        """Armijo backtracking on the ℓ1 merit function; ``(α, success)``.
+
+        A step that is not a descent direction is taken in full when its QP was
+        solved (a point near a solution), and otherwise (an inexact QP) only where
+        it does not increase the merit function.
+        """
+        o, nlp = self.opts, self.nlp
+        phi0 = lin.f + nu * self.violation(lin.g)
+        slope = float(lin.grad_f @ d) - nu * self.violation(lin.g)
+        self.history.append(phi0)
+        phi_ref = max(self.history[-o.nonmonotone:]) if o.nonmonotone > 1 else phi0
+        if slope >= 0:
+            if exact:
+                return 1.0, True
+            slope = 0.0
+        alpha = 1.0
+        while alpha >= o.min_step:
+            wt = np.clip(w + alpha * d, nlp.lbw, nlp.ubw)
+            phi = self.ev.objective(wt, par) + nu * self.violation(self.ev.constraints(wt, par))
+            if np.isfinite(phi) and phi <= phi_ref + o.armijo * alpha * slope + 1e-14 * abs(phi0):
+                return alpha, True
+            alpha *= o.backtrack
+        return alpha, False
