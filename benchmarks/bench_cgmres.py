@@ -68,25 +68,25 @@ def bench(N: int, k: int, variant: str, reps: int,
     s.setup(nlp, {"k": k, "precondition": precondition, "shift": False})
     x0 = np.asarray(problem.estimator.reset(problem.plant), dtype=float)
     s.solve(x0, None, None)  # initialise (Ipopt + Newton-GMRES)
-    st = s._state
+    st = s.state
     p, dtau = problem.ocp.p_default, problem.ocp.dt
     if variant == "multiple":
         def f_eval():
-            s.residual_call(st["U"], st["X"], st["Lam"], x0, p, dtau)
+            s.kernel.residual_call(st["U"], st["X"], st["Lam"], x0, p, dtau)
     else:
         def f_eval():
-            s.residual_call(st["U"], x0, p, dtau)
+            s.kernel.residual_call(st["U"], x0, p, dtau)
 
     def update():
-        s.update_call(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], dtau, dtau, s.opts.h,
-                    s.zeta, s.Dt, 1.0)
+        s.kernel.update_call(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], dtau, dtau, s.opts.h,
+                    s.kernel.zeta, s.kernel.Dt, 1.0)
 
     t_f = _median_time(f_eval, reps)
     t_u = _median_time(update, reps)
     f_eval()
-    t_fc = _median_time(s.residual_call.again, reps)
+    t_fc = _median_time(s.kernel.residual_call.again, reps)
     update()
-    t_uc = _median_time(s.update_call.again, reps)
+    t_uc = _median_time(s.kernel.update_call.again, reps)
     t_solve = _median_time(lambda: s.solve(x0, None, None), reps // 3 or 1)
     return {"N": N, "k": k, "variant": variant, "precondition": precondition,
             "F_us": 1e6 * t_f, "update_us": 1e6 * t_u, "ratio": t_u / ((k + 3) * t_f),

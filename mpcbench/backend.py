@@ -72,7 +72,7 @@ def chance_form(ocp: OCP) -> str | None:
 
 
 def refusal(capabilities: Capabilities, ocp: OCP, backend: str, problem: str) -> str | None:
-    """One line naming ``backend`` and ``problem`` if the backend cannot take ``ocp``; else ``None``."""
+    """One line naming ``backend`` and ``problem`` if it cannot take ``ocp``; else ``None``."""
     from mpcbench.codegen import find_compiler
 
     why = None

@@ -37,7 +37,7 @@ from mpcbench.errors import ConfigError, one_line
 NONE_WORDS = ("none",)
 
 
-class OptionProblem(ValueError):
+class OptionError(ValueError):
     """Raised by a model's own check: ``option`` is wrong in the way ``text`` says."""
 
     def __init__(self, option: str, text: str, valid: str = ""):
@@ -104,7 +104,7 @@ def parse_options(model: type[Options], options: Mapping[str, Any] | None,
     except ValidationError as exc:
         err = exc.errors()[0]
         cause = err.get("ctx", {}).get("error")
-        if isinstance(cause, OptionProblem):
+        if isinstance(cause, OptionError):
             raise option_error(backend, cause.option, cause.text, cause.valid) from None
         name = str(err["loc"][0]) if err["loc"] else "?"
         field = model.model_fields.get(name)

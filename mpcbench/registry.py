@@ -18,9 +18,9 @@ The test suite registers its fault-injection backend (:mod:`mpcbench.faults`) so
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import importlib
 import os
+from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import entry_points
 from typing import Any

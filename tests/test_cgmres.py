@@ -47,19 +47,21 @@ def _solver(nlp, variant, **opts):
 
 
 def _random_unknowns(s, rng):
-    ocp = s.ocp
+    kn = s.kernel
+    ocp = kn.ocp
     lo, hi = ocp.u_lb, ocp.u_ub
-    U = lo + (hi - lo) * rng.uniform(0.1, 0.9, size=(s.N, s.nu))
-    V = rng.uniform(0.1, 1.0, size=(s.N, s.nd))
-    M = rng.uniform(-0.5, 0.5, size=(s.N, s.nd))
+    U = lo + (hi - lo) * rng.uniform(0.1, 0.9, size=(kn.N, kn.nu))
+    V = rng.uniform(0.1, 1.0, size=(kn.N, kn.nd))
+    M = rng.uniform(-0.5, 0.5, size=(kn.N, kn.nd))
     return U, V, M
 
 
 def _aug_terms(s, X, U, V, M):
     """Barrier, dummy penalty and μᵀc of a trajectory, in NumPy (independent of CasADi)."""
-    ocp, aug, dt = s.ocp, s.aug, s.ocp.dt
+    kn = s.kernel
+    ocp, aug, dt = kn.ocp, kn.aug, kn.ocp.dt
     total = 0.0
-    for k in range(s.N + 1):
+    for k in range(kn.N + 1):
         b = 0.0
         for i in aug.bounded_x_lo:
             b += margin_barrier_np((X[k, i] - ocp.x_lb[i]) / aug.margin, aug.delta).item()
@@ -105,6 +107,7 @@ def test_fdgmres_solves_small_system_exactly():
 def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
     """``M`` from the Riccati recursion equals ``(∂F/∂U)^{-1}`` (F differenced centrally)."""
     s = _solver(nlp, "single")
+    kn = s.kernel
     rng = np.random.default_rng(3)
     U, V, M = _random_unknowns(s, rng)
     M = np.abs(M) + 0.05  # μ > 0: the branch of the optimum
@@ -113,19 +116,19 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
     n = Ub.size
 
     def F(z):
-        return np.asarray(s.rollout_fn(z.reshape(s.nb, s.N, order="F"), x0, [],
-                                       s.ocp.dt)[0]).reshape(-1, order="F")
+        return np.asarray(kn.rollout_fn(z.reshape(kn.nb, kn.N, order="F"), x0, [],
+                                       kn.ocp.dt)[0]).reshape(-1, order="F")
 
     z0, eps = Ub.reshape(-1, order="F"), 1e-6
     J = np.column_stack([(F(z0 + eps * e) - F(z0 - eps * e)) / (2 * eps) for e in np.eye(n)])
-    rf = riccati_functions(s.ocp, s.aug, "euler", 1e-10)
-    pc = RiccatiPreconditioner(rf, s.N, s.nx, s.nu, s.nb)
-    Um, xs, r = ca.MX.sym("U", s.nb, s.N), ca.MX.sym("x", s.nx), ca.MX.sym("r", n)
-    hr = HorizonResidual(stage_functions(s.ocp, s.aug), s.N, s.nx, s.nu)
-    zero = ca.MX.zeros(s.nx, s.N)
-    _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), s.ocp.dt)
-    factors = pc.factorise(ca.horzcat(xs, Xn[:, : s.N - 1]), Um, Lam, Xn[:, s.N - 1],
-                           ca.MX(0, 1), s.ocp.dt)
+    rf = riccati_functions(kn.ocp, kn.aug, "euler", 1e-10)
+    pc = RiccatiPreconditioner(rf, kn.N, kn.nx, kn.nu, kn.nb)
+    Um, xs, r = ca.MX.sym("U", kn.nb, kn.N), ca.MX.sym("x", kn.nx), ca.MX.sym("r", n)
+    hr = HorizonResidual(stage_functions(kn.ocp, kn.aug), kn.N, kn.nx, kn.nu)
+    zero = ca.MX.zeros(kn.nx, kn.N)
+    _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), kn.ocp.dt)
+    factors = pc.factorise(ca.horzcat(xs, Xn[:, : kn.N - 1]), Um, Lam, Xn[:, kn.N - 1],
+                           ca.MX(0, 1), kn.ocp.dt)
     apply = ca.Function("apply", [Um, xs, r], [pc.apply(factors, Um, r)])
     Mmat = np.column_stack([np.asarray(apply(Ub, x0, e)).ravel() for e in np.eye(n)])
     np.testing.assert_allclose(Mmat @ J, np.eye(n), atol=1e-5)
@@ -142,12 +145,13 @@ def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, preco
     outs = []
     for compiled in (True, False):
         s = _solver(nlp, variant, k=3, precondition=precondition, compiled=compiled)
+        kn = s.kernel
         U, _, _ = _random_unknowns(s, rng)
-        st = s._state_from(U, x0, s.ocp.p_default)
+        st = kn.state_from(U, x0, kn.ocp.p_default)
         X = st["X"] * (1 + 1e-3 * rng.standard_normal(st["X"].shape))  # E ≠ 0
         Udot0 = 1e-3 * rng.standard_normal(st["U"].shape)
-        outs.append(s.update_call.arrays(st["U"], X, st["Lam"], x0, s.ocp.p_default, Udot0,
-                                         s.ocp.dt, s.ocp.dt, s.opts.h, s.zeta, s.Dt, 1.0))
+        outs.append(kn.update_call.arrays(st["U"], X, st["Lam"], x0, kn.ocp.p_default, Udot0,
+                                         kn.ocp.dt, kn.ocp.dt, s.opts.h, kn.zeta, kn.Dt, 1.0))
         rng = np.random.default_rng(5)  # the same inputs for the second implementation
     native, graph = outs
     F_norm = float(graph[6].item())
@@ -164,13 +168,14 @@ def test_corrector_update_reuses_F_as_F_xt(problem, nlp):
     the result is the one of the full computation (``ẋ`` scaled by 1e-300, which leaves
     ``x + hẋ = x`` but takes the branch that evaluates ``F_xt``)."""
     s = _solver(nlp, "single", k=3)
+    kn = s.kernel
     U, _, _ = _random_unknowns(s, np.random.default_rng(5))
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
-    st = s._state_from(U, x0, s.ocp.p_default)
-    args = (st["U"], st["X"], st["Lam"], x0, s.ocp.p_default, st["Udot"], s.ocp.dt, s.ocp.dt,
-            s.opts.h, s.zeta, s.Dt)
-    skipped = s.update_call.arrays(*args, 0.0)
-    full = s.update_call.arrays(*args, 1e-300)
+    st = kn.state_from(U, x0, kn.ocp.p_default)
+    args = (st["U"], st["X"], st["Lam"], x0, kn.ocp.p_default, st["Udot"], kn.ocp.dt, kn.ocp.dt,
+            s.opts.h, kn.zeta, kn.Dt)
+    skipped = kn.update_call.arrays(*args, 0.0)
+    full = kn.update_call.arrays(*args, 1e-300)
     assert float(full[6].item()) > 1e-2
     for a, b in zip(skipped, full, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -179,18 +184,19 @@ def test_corrector_update_reuses_F_as_F_xt(problem, nlp):
 @pytest.mark.parametrize("robot_x", [1.25, -9.8])  # -9.8: inside the barrier margin
 def test_single_shooting_F_is_gradient_of_lagrangian(problem, nlp, robot_x):
     s = _solver(nlp, "single")
+    kn = s.kernel
     rng = np.random.default_rng(1)
     U, V, M = _random_unknowns(s, rng)
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
     x0[0] = robot_x
     if robot_x < -9:  # drift slowly inwards: states inside the margin, barrier active
-        U[:, 0] = rng.uniform(0.0, 0.04, size=s.N)
+        U[:, 0] = rng.uniform(0.0, 0.04, size=kn.N)
     Ub = np.vstack([U.T, V.T, M.T])
-    Fu = np.asarray(s.rollout_fn(Ub, x0, [], s.ocp.dt)[0])
+    Fu = np.asarray(kn.rollout_fn(Ub, x0, [], kn.ocp.dt)[0])
 
     def lagrangian(z):
-        Zb = z.reshape(s.nb, s.N, order="F")
-        Uz, Vz, Mz = Zb[: s.nu].T, Zb[s.nu : s.nu + s.nd].T, Zb[s.nu + s.nd :].T
+        Zb = z.reshape(kn.nb, kn.N, order="F")
+        Uz, Vz, Mz = Zb[: kn.nu].T, Zb[kn.nu : kn.nu + kn.nd].T, Zb[kn.nu + kn.nd :].T
         X = nlp.simulate(x0, Uz)
         return nlp.cost(X, Uz, x0) + _aug_terms(s, X, Uz, Vz, Mz)
 
@@ -206,19 +212,20 @@ def test_single_shooting_F_is_gradient_of_lagrangian(problem, nlp, robot_x):
 
 def test_multiple_shooting_residuals_are_kkt_of_common_nlp(problem, nlp):
     s = _solver(nlp, "multiple")
+    kn = s.kernel
     rng = np.random.default_rng(2)
     U, V, M = _random_unknowns(s, rng)
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
-    Xf = nlp.simulate(x0, U) + rng.normal(scale=1e-2, size=(s.N + 1, s.nx))
+    Xf = nlp.simulate(x0, U) + rng.normal(scale=1e-2, size=(kn.N + 1, kn.nx))
     Xf[0] = x0
-    Lam = rng.normal(scale=0.1, size=(s.N, s.nx))  # λ_1 .. λ_N
+    Lam = rng.normal(scale=0.1, size=(kn.N, kn.nx))  # λ_1 .. λ_N
     Ub = np.vstack([U.T, V.T, M.T])
-    Hu, E, R = (np.asarray(o) for o in s.residual_fn(Ub, Xf[1:].T, Lam.T, x0, [], s.ocp.dt))
+    Hu, E, R = (np.asarray(o) for o in kn.residual_fn(Ub, Xf[1:].T, Lam.T, x0, [], kn.ocp.dt))
     par = nlp.param_vector(x0, None)
     # the transcription's multiplier of x_{k+1} - F(x_k, u_k) = 0 is -λ_{k+1}
-    lam_g = np.concatenate([np.zeros(s.nx), -Lam.reshape(-1)])
+    lam_g = np.concatenate([np.zeros(kn.nx), -Lam.reshape(-1)])
     g = np.asarray(nlp.functions["g"](nlp.pack(Xf, U), par)).ravel()
-    np.testing.assert_allclose(E.T.reshape(-1), g[s.nx :], atol=1e-12)
+    np.testing.assert_allclose(E.T.reshape(-1), g[kn.nx :], atol=1e-12)
 
     def lagrangian(X, Uz, Vz, Mz):
         w = nlp.pack(X, Uz)
@@ -241,8 +248,8 @@ def test_multiple_shooting_residuals_are_kkt_of_common_nlp(problem, nlp):
         if blk == 0:  # ∂ℒ/∂x_k = ∂H_k/∂x - λ_k = -R_k
             np.testing.assert_allclose(fd[1:], -R.T, rtol=1e-5, atol=1e-8)
         else:
-            rows = {1: slice(0, s.nu), 2: slice(s.nu, s.nu + s.nd),
-                    3: slice(s.nu + s.nd, s.nb)}[blk]
+            rows = {1: slice(0, kn.nu), 2: slice(kn.nu, kn.nu + kn.nd),
+                    3: slice(kn.nu + kn.nd, kn.nb)}[blk]
             np.testing.assert_allclose(fd, Hu[rows].T, rtol=1e-5, atol=1e-8)
 
 
@@ -250,9 +257,10 @@ def test_multiple_shooting_residuals_are_kkt_of_common_nlp(problem, nlp):
 def ipopt_reference(problem, nlp):
     """Ipopt's optimum of the C/GMRES problem (dummies eliminated) and of the common NLP."""
     s = _solver(nlp, "single")
+    kn = s.kernel
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
     out = {}
-    for key, ocp in (("augmented", augmented_ocp(problem.ocp, s.aug)), ("common", problem.ocp)):
+    for key, ocp in (("augmented", augmented_ocp(problem.ocp, kn.aug)), ("common", problem.ocp)):
         ip = CasadiNlpSolver("ipopt")
         ip.setup(Transcription(ocp, compiled=False), {"compiled": False, "tol": 1e-11,
                                                       "mu_init": 1e-1})
@@ -308,7 +316,7 @@ def test_divergence_is_a_status_not_an_exception(problem, nlp):
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
     sol = s.solve(x0, None, None)
     assert sol.status == Status.DIVERGED and not sol.ok
-    assert s._state is None  # re-initialised at the next call
+    assert s.state is None  # re-initialised at the next call
     bad = s.solve(np.full_like(x0, np.nan), None, None)
     assert bad.status == Status.INVALID_INPUT
 

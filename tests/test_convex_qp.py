@@ -99,8 +99,8 @@ def test_linearisation_matches_finite_differences(variant, problem, nlp):
     rng = np.random.default_rng(2)
     U = np.clip(rng.uniform(-0.5, 0.5, (N, nlp.nu)), problem.ocp.u_lb, problem.ocp.u_ub)
     X = nlp.simulate(x0, U)
-    solver._linearise(x0, problem.ocp.p_default, X, U)
-    par = solver.params
+    solver.qp.linearise(x0, problem.ocp.p_default, X, U)
+    par = solver.qp.params
     step = nlp.functions["step"]
     k, h = 3, 1e-6
     p = problem.ocp.p_default
@@ -130,7 +130,7 @@ def test_linearisation_matches_finite_differences(variant, problem, nlp):
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     solver = make(variant, nlp, mode="rti")
-    prob = solver.problem
+    prob = solver.qp.problem
     assert prob.is_dpp()
     params = list(prob.parameters())
     x = x0_of(problem)
@@ -138,17 +138,17 @@ def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     assert sol.status.ok
     prog = prob._cache.param_prog  # cvxpy's canonicalised parametric program
     assert prog is not None
-    A_before = solver.params["A"][0].value.copy()
-    room_before = solver.params["room"].value.copy()
+    A_before = solver.qp.params["A"][0].value.copy()
+    room_before = solver.qp.params["room"].value.copy()
     problem.plant.step(sol.U[0], problem.sampling_time, np.random.default_rng(3))
     x = problem.estimator.update(sol.U[0], problem.plant, problem.sampling_time)
     sol2 = solver.solve(x, None, sol.shifted())
     assert sol2.status.ok
-    assert solver.problem is prob
+    assert solver.qp.problem is prob
     assert prob._cache.param_prog is prog  # not canonicalised again
     assert all(a is b for a, b in zip(prob.parameters(), params, strict=True))
-    changed = not (np.array_equal(A_before, solver.params["A"][0].value)
-                   and np.array_equal(room_before, solver.params["room"].value))
+    changed = not (np.array_equal(A_before, solver.qp.params["A"][0].value)
+                   and np.array_equal(room_before, solver.qp.params["room"].value))
     assert changed
 
 
@@ -253,7 +253,7 @@ def test_solver_error_maps_to_numerical_error(problem, nlp, monkeypatch):
     def boom(*args, **kwargs):
         raise cp.error.SolverError("simulated failure")
 
-    monkeypatch.setattr(solver.problem, "solve", boom)
+    monkeypatch.setattr(solver.qp.problem, "solve", boom)
     sol = solver.solve(x0_of(problem), None, None)
     assert sol.status is Status.NUMERICAL_ERROR
     assert "simulated failure" in sol.extras["message"]
@@ -321,12 +321,12 @@ def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
     cc = prob.ocp.chance_constraint
     assert cc.upper == (10.5, 10.75, 11.0, 11.25) and cc.theta == 0.8
     solver = make("clarabel", Transcription(prob.ocp), mode="rti")
-    np.testing.assert_array_equal(solver.x_max, cc.upper)
-    assert solver.z == pytest.approx(tightening_z(0.8, 4, "bonferroni"))
+    np.testing.assert_array_equal(solver.tightening.x_max, cc.upper)
+    assert solver.tightening.z == pytest.approx(tightening_z(0.8, 4, "bonferroni"))
     # an option still overrides the formulation's limits and level
     solver = make("clarabel", Transcription(prob.ocp), mode="rti", x_max=10.0, theta=0.9)
-    np.testing.assert_array_equal(solver.x_max, np.full(4, 10.0))
-    assert solver.z == pytest.approx(tightening_z(0.9, 4, "bonferroni"))
+    np.testing.assert_array_equal(solver.tightening.x_max, np.full(4, 10.0))
+    assert solver.tightening.z == pytest.approx(tightening_z(0.9, 4, "bonferroni"))
 
 
 def test_level_groups_without_a_chance_constraint_need_the_options(problem):
@@ -334,4 +334,4 @@ def test_level_groups_without_a_chance_constraint_need_the_options(problem):
     with pytest.raises(ConfigError, match="states no chance constraint.*'x_max' and 'theta'"):
         make("clarabel", Transcription(bare), mode="rti")
     solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8)
-    assert solver.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)
+    assert solver.tightening.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)

@@ -1,4 +1,4 @@
-"""Options of the SQP backends, declared once with a docstring per field (:mod:`mpcbench.options`)."""
+"""Options of the SQP backends, a docstring per field (:mod:`mpcbench.options`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from mpcbench.options import NoneWord, OptionProblem, TimeLimit, Tolerance, WarmStart
+from mpcbench.options import NoneWord, OptionError, TimeLimit, Tolerance, WarmStart
 
 
 class SqpOptions(TimeLimit, WarmStart, Tolerance):
@@ -46,7 +46,8 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     """Eigenvalue floor ``δ`` of modified blocks (``clip``/``mirror``: of every
     block; ``riccati``: of the stage input blocks ``R̃``)."""
     regularization_min: float = Field(1e-14, gt=0)
-    """Full SQP only, with ``adaptive_regularization``: the lowest eigenvalue floor (see ``adaptive_regularization``)."""
+    """Full SQP only, with ``adaptive_regularization``: the lowest eigenvalue floor
+    (see ``adaptive_regularization``)."""
     adaptive_regularization: bool = True
     """Full SQP only: the floor used is ``max(regularization_min,
     min(regularization, KKT residual))``, so it vanishes near a solution
@@ -67,7 +68,8 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     Kept for the whole solve, a ``1e-5`` floor failed more steps (``2SA``: 1
     of 60 against none)."""
     regularization_switch: int = Field(15, ge=1)
-    """Full SQP with ``adaptive_regularization`` only: the iterations of a solve that use ``regularization_start`` (see there)."""
+    """Full SQP with ``adaptive_regularization`` only: the iterations of a solve that
+    use ``regularization_start`` (see there)."""
     active_curvature: float = Field(1.0, ge=0)
     """``riccati`` only: a variable whose bound multiplier exceeds
     ``active_multiplier`` and that lies within ``active_distance`` of that
@@ -84,9 +86,11 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     2SA closed loop they cut failed steps of the QP-solver path from 13 to 3
     of 60 but gave one (instead of none) with the active-set step."""
     active_multiplier: float = Field(1e-6, ge=0)
-    """``riccati`` only: the bound multiplier above which a variable counts as predicted at its bound (see ``active_curvature``)."""
+    """``riccati`` only: the bound multiplier above which a variable counts as
+    predicted at its bound (see ``active_curvature``)."""
     active_distance: float = Field(1e-6, ge=0)
-    """``riccati`` only: the distance to its bound within which such a variable counts as at it (see ``active_curvature``)."""
+    """``riccati`` only: the distance to its bound within which such a variable
+    counts as at it (see ``active_curvature``)."""
     globalization: Literal["merit", "none"] = "merit"
     """``"merit"``: backtracking (Armijo) line search on the ℓ1 merit function
     ``φ(w) = f(w) + ν ‖c(w)‖₁``; ``"none"``: full steps."""
@@ -147,10 +151,10 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     @model_validator(mode="after")
     def _consistent(self) -> SqpOptions:
         if self.acceptable_tol < self.tol:
-            raise OptionProblem("acceptable_tol", f"got {self.acceptable_tol!r}",
+            raise OptionError("acceptable_tol", f"got {self.acceptable_tol!r}",
                                 f"expected a number >= tol ({self.tol!r})")
         if self.regularization_min > self.regularization:
-            raise OptionProblem("regularization_min", f"got {self.regularization_min!r}",
+            raise OptionError("regularization_min", f"got {self.regularization_min!r}",
                                 f"expected a number in (0, regularization] "
                                 f"(regularization = {self.regularization!r})")
         return self

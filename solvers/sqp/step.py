@@ -148,7 +148,7 @@ class QpStep:
     def build(self, w: np.ndarray, par: np.ndarray, lin: Linearization, lam_g: np.ndarray,
               delta: float | None = None, lam_w: np.ndarray | None = None,
               hess: np.ndarray | None = None) -> QpData:
-        """The convexified QP at ``w`` (``delta``: the eigenvalue floor, default ``regularization``)."""
+        """The convexified QP at ``w`` (``delta``: eigenvalue floor, default ``regularization``)."""
         nlp, o = self.nlp, self.opts
         if hess is None:
             hess = self.hessian(w, par, lam_g)

@@ -1,0 +1,126 @@
+"""The continuation kernel of C/GMRES: the compiled update and residual on the unknowns.
+
+The unknowns of a plan are the stage matrix ``ū = [u; v; μ]`` (inputs, dummy inputs
+and their multipliers, :mod:`.problem`), with the state and costate trajectories
+(:mod:`.residual`) beside them in the multiple-shooting variant. :class:`Continuation`
+builds the compiled continuation update (:mod:`.update`, :mod:`.native`), the
+residual ``F`` and the single-shooting rollout once, and offers the operations the
+initialisation (:mod:`.initialise`) and the corrector (:mod:`.corrector`) share.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mpcbench.codegen import VECTOR_FLAGS
+from mpcbench.fastcall import FastCall
+from mpcbench.transcription import Transcription
+from solvers.cgmres.native import compile_update
+from solvers.cgmres.options import CgmresOptions
+from solvers.cgmres.problem import Augmentation
+from solvers.cgmres.residual import HorizonResidual, stage_functions
+from solvers.cgmres.riccati import riccati_functions
+from solvers.cgmres.update import UpdateGraph, build_residual, build_update
+
+
+class Continuation:
+    """The compiled C/GMRES functions of one transcription and the operations on them."""
+
+    def __init__(self, transcription: Transcription, opts: CgmresOptions, variant: str):
+        self.opts = opts
+        self.multiple = variant == "multiple"
+        ocp = transcription.ocp
+        self.ocp = ocp
+        self.N, self.nx, self.nu = ocp.N, ocp.nx, ocp.nu
+        self.aug = Augmentation.of(ocp, opts.r_v, opts.gamma_x, opts.state_margin,
+                                   opts.barrier_delta)
+        self.nd = self.aug.n_dummy
+        self.nb = self.nu + 2 * self.nd
+        self.Dt = opts.sampling_time or ocp.dt
+        self.zeta = opts.zeta if opts.zeta is not None else 1.0 / self.Dt
+        sf = stage_functions(ocp, self.aug, transcription.integrator)
+        hr = HorizonResidual(sf, self.N, self.nx, self.nu)
+        riccati = riccati_functions(ocp, self.aug, transcription.integrator, opts.riccati_reg)
+        tag = f"cgmres_{variant}_{ocp.name}_N{self.N}_k{opts.k}"
+        graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati)
+        others = [build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
+                  build_residual(hr, self.nb, ocp.np_, False, "cg_rollout")]
+        compiled = transcription.compiled if opts.compiled is None else opts.compiled
+        funs = None
+        if compiled:  # GMRES in C around the generated pieces; long vector loops
+            funs = compile_update(graph, opts.k, "cg_update", others, tag, VECTOR_FLAGS,
+                                  riccati)
+        if funs is None:  # no compiler: the unrolled graph in CasADi's virtual machine
+            funs = [build_update(graph, opts.k, "cg_update"), *others]
+        self.update_fn, self.residual_fn, self.rollout_fn = funs
+        # the closed loop calls these through bound buffers (no DM conversion)
+        self.update_call, self.residual_call, self.rollout_call = (FastCall(f) for f in funs)
+
+    def dtau(self, t: float) -> float:
+        """Interval length ``T(t) / N`` of the (fixed or growing) horizon at time ``t``."""
+        T_f = self.ocp.horizon
+        if self.opts.alpha == 0:
+            return T_f / self.N
+        return max(T_f * (1 - math.exp(-self.opts.alpha * t)), 1e-3 * T_f) / self.N
+
+    def update(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray, zeta: float, Dt: float,
+               xdot_on: float, t: float) -> dict[str, np.ndarray]:
+        """One compiled continuation update of the unknowns ``st`` (:mod:`.update`)."""
+        h = self.opts.h
+        out = self.update_call.arrays(st["U"], st["X"], st["Lam"], x0, p, st["Udot"],
+                                      self.dtau(t), self.dtau(t + h * xdot_on), h, zeta, Dt,
+                                      xdot_on)
+        names = ("U", "Udot", "X", "Lam", "Xb", "Lb", "F_norm", "Fu_norm", "res", "cost")
+        res = dict(zip(names, out, strict=True))
+        for key in names[6:]:
+            res[key] = float(res[key].item())
+        return res
+
+    def unknowns(self, U: np.ndarray) -> np.ndarray:
+        """Stage matrix ``[u; v; μ]`` (``n_ū × N``) from inputs ``U (N, n_u)``."""
+        U = np.clip(U, self.ocp.u_lb, self.ocp.u_ub)
+        V = self.aug.dummy_from_inputs(self.ocp, U)
+        dtau = self.dtau(0.0)
+        M = dtau * self.opts.r_v / (2 * V)  # ∂H/∂v = -Δτ r_v + 2 μ v = 0
+        idx = list(self.aug.bounded_u)
+        lo, hi = self.ocp.u_lb[idx], self.ocp.u_ub[idx]
+        U = U.copy()
+        U[:, idx] = np.clip(U[:, idx], lo + 1e-4 * (hi - lo), hi - 1e-4 * (hi - lo))
+        return np.vstack([U.T, V.T, M.T])
+
+    def state_from(self, U: np.ndarray, x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
+        Ub = self.unknowns(U)
+        _, X, Lam = self.rollout_call.arrays(Ub, x0, p, self.dtau(0.0))
+        return {"U": Ub, "X": X, "Lam": Lam, "Udot": np.zeros_like(Ub), "t": 0.0, "fresh": True}
+
+    def keep_branch(self, U: np.ndarray) -> np.ndarray:
+        """Reflect negative dummies: ``v > 0`` is the branch of the box-constrained optimum.
+
+        ``c(u, v) = 0`` is symmetric in ``v``, but with the penalty ``-r_v v`` the
+        ``v < 0`` solutions are saddle points (``μ < 0``) that Newton can land on.
+        """
+        v = U[self.nu : self.nu + self.nd]
+        if np.all(v > 0):
+            return U
+        U = U.copy()
+        U[self.nu : self.nu + self.nd] = np.maximum(np.abs(v), 1e-8)
+        mu = U[self.nu + self.nd :]
+        U[self.nu + self.nd :] = np.abs(mu)
+        return U
+
+    def residual(self, st: dict[str, Any], x0: np.ndarray,
+                  p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
+        """``(‖F‖, X, Λ, ‖H_ū‖)`` of the unknowns ``st`` at state ``x0``."""
+        dtau = self.dtau(st["t"])
+        if self.multiple:
+            Fu, E, R = self.residual_call.arrays(st["U"], st["X"], st["Lam"], x0, p, dtau)
+            fu = float(np.linalg.norm(Fu))
+            return (float(np.sqrt(fu**2 + np.sum(E**2) + np.sum(R**2))), st["X"], st["Lam"],
+                    fu)
+        Fu, X, Lam = self.residual_call.arrays(st["U"], x0, p, dtau)
+        fu = float(np.linalg.norm(Fu))
+        return fu, X, Lam, fu
+

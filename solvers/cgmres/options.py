@@ -1,0 +1,91 @@
+"""Options of the C/GMRES backend, a docstring per field (:mod:`mpcbench.options`)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BeforeValidator, Field
+
+from mpcbench.options import BackendOptions, NoneWord
+
+
+def _legacy_precondition(value: Any) -> Any:
+    """``True``/``False`` of older study files: the default preconditioner, or none."""
+    if isinstance(value, bool):
+        return "riccati" if value else "none"
+    return value
+
+
+def _never(value: Any) -> Any:
+    return None if value == "never" else value
+
+
+class CgmresOptions(BackendOptions):
+    """C/GMRES settings (see :mod:`solvers.cgmres.solver` for the method)."""
+
+    k: int = Field(3, ge=1)
+    """GMRES iterations per update (with the Riccati preconditioner 1–3 suffice)."""
+    zeta: Annotated[float | None, NoneWord] = Field(None, gt=0)
+    """Stabilisation ``ζ`` of ``dF/dt = -ζF`` (``none``: ``1/Δt``); ``ζΔt ≤ 1`` for a
+    stable discrete update, ``ζΔt = 1`` makes a corrector update a full Newton step."""
+    h: float = Field(1e-6, gt=0)
+    """Forward-difference step (in norm: directions are normalised first)."""
+    sampling_time: Annotated[float | None, NoneWord] = Field(None, gt=0)
+    """``Δt`` between calls (``none``: the OCP's ``Δτ``, which is the canal's sampling time)."""
+    r_v: float = Field(1e-3, gt=0)
+    """Dummy-input penalty (:mod:`solvers.cgmres.problem`); it keeps F regular at an
+    active input bound. ``1e-4`` is closer to the common NLP but makes the dummy
+    equations so stiff near an active gate bound that Newton needs many damped steps
+    after each measurement."""
+    gamma_x: float = Field(1e-2, ge=0)
+    """Weight of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    state_margin: float = Field(0.5, gt=0)
+    """Margin of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    barrier_delta: float = Field(1e-3, gt=0, lt=1)
+    """Relaxation threshold of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    alpha: float = Field(0.0, ge=0)
+    """Growth rate of the horizon ``T(t) = T_f (1 - e^{-αt})`` (Ohtsuka's choice for
+    starting from rest), ``t`` counted from the initialisation; 0 keeps it fixed."""
+    mode: Literal["corrector", "predictor"] = "corrector"
+    """``corrector``: correct the shifted plan at the measured state by Newton–GMRES
+    updates; ``predictor``: Ohtsuka's original one continuation update per call."""
+    init: Literal["ipopt", "newton"] = "ipopt"
+    """Initialisation: solve the C/GMRES problem by Ipopt once, then polish by
+    Newton–GMRES (``ipopt``), or Newton–GMRES from the guess only (``newton``)."""
+    init_tol: float = Field(1e-6, gt=0)
+    """``‖F‖`` target of the initialisation."""
+    init_iter: int = Field(50, ge=0)
+    """Newton iteration limit of the initialisation."""
+    f_tol: float = Field(1e-3, gt=0)
+    """``‖F‖`` up to ``f_tol`` is ``success``."""
+    f_max: float = Field(1.0, gt=0)
+    """``‖F‖`` up to ``f_max`` is ``acceptable``, above it ``diverged`` (and the next call
+    re-initialises)."""
+    precondition: Annotated[Literal["riccati", "block", "none"],
+                            BeforeValidator(_legacy_precondition)] = "riccati"
+    """GMRES right preconditioner: ``riccati`` (the exact Newton-matrix inverse,
+    :mod:`solvers.cgmres.riccati`), ``block`` (stage-wise ``(u, v, μ)`` blocks of
+    ``∂²H/∂ū²``) or ``none``."""
+    riccati_reg: float = Field(1e-10, ge=0)
+    """``riccati_reg I`` added to each ``R̄`` of the Riccati preconditioner."""
+    newton_iter: int = Field(8, ge=1)
+    """Corrector: at most this many updates per call."""
+    newton_tol: float = Field(1e-7, gt=0)
+    """Corrector: stop below this ``‖F‖``."""
+    reinit_tol: Annotated[float | None, BeforeValidator(_never), NoneWord] = Field(1e-3, gt=0)
+    """Corrector: re-solve by Ipopt when the corrected ``‖F‖`` stays above it; ``never``
+    (or ``none``): C/GMRES as the thesis ran it, Ipopt only for the initialisation
+    (needs ``init = "ipopt"`` to re-solve at all)."""
+    shift: bool = True
+    """Corrector: shift the previous plan one interval before correcting it."""
+    boundary_fraction: float = Field(0.9, gt=0)
+    """Corrector: a step may shrink a dummy ``v`` by at most this fraction (and, with
+    ``boundary_inputs``, cover at most this fraction of a bounded input's distance to
+    its bound); ``>= 1`` switches the rule off."""
+    boundary_inputs: bool = False
+    """Corrector: apply the fraction-to-the-boundary rule to the bounded inputs too."""
+    compiled: bool | None = None
+    """Compile the update to C (cached; its GMRES loop is the C driver of
+    :mod:`solvers.cgmres.native` around CasADi-generated pieces) or run the unrolled
+    update graph of :mod:`solvers.cgmres.update` in CasADi's VM; ``none``: as the
+    transcription is."""

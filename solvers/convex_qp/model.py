@@ -1,0 +1,290 @@
+"""The parametric QP of the convex-QP backend, modelled once in cvxpy (DPP).
+
+:class:`ParametricQp` builds the stage linearisation functions of the OCP (mapped over
+the horizon, compiled where the transcription is), models the QP in the step
+``(ΔX, ΔU)`` with :class:`cvxpy.Parameter` s that satisfy DPP (so cvxpy canonicalises
+it once), refills the parameters at a linearisation point and solves it. The QP, its
+cost convexification and the tightening are described in :mod:`solvers.convex_qp`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpcbench.codegen import compile_functions
+from mpcbench.errors import SolverUnavailableError
+from mpcbench.solution import Status
+from mpcbench.transcription import Transcription
+from solvers.convex_qp.options import ConvexQpOptions
+from solvers.convex_qp.tightening import Tightening
+
+try:  # cvxpy is an optional dependency (extra "qp")
+    import cvxpy as cp
+except ImportError:  # pragma: no cover - exercised only without the extra
+    cp = None
+
+
+def psd_factor(H: np.ndarray) -> np.ndarray:
+    """Factors ``R`` with ``RᵀR = V max(Λ, 0) Vᵀ`` for a stack of symmetric ``H (…, n, n)``."""
+    H = 0.5 * (H + np.swapaxes(H, -1, -2))
+    lam, V = np.linalg.eigh(H)
+    return np.sqrt(np.maximum(lam, 0.0))[..., :, None] * np.swapaxes(V, -1, -2)
+
+
+
+class ParametricQp:
+    """The QP of one transcription: functions, cvxpy problem and its parameters.
+
+    ``solver`` is cvxpy's name of the QP solver, ``solve_kwargs`` its settings,
+    ``status_of`` maps cvxpy's status onto the shared one, ``name`` the backend's.
+    """
+
+    def __init__(self, nlp: Transcription, opts: ConvexQpOptions, tight: Tightening,
+                 solver: str, solve_kwargs: dict[str, Any], status_of: Any, name: str):
+        self.nlp, self.opts, self.tight = nlp, opts, tight
+        self.solver, self.solve_kwargs, self.status_of, self.name = (
+            solver, solve_kwargs, status_of, name)
+        self.problem: Any = None
+        self.qp_solves = 0
+        self._functions()
+        self._problem()
+
+    def canonicalise(self) -> None:
+        """Let cvxpy canonicalise the DPP problem now, once, rather than in the first solve.
+
+        Every solve then takes the same path (refill the parameters into the cached
+        parametric program), so a run's result does not depend on whether it was the
+        first one on this solver object. A failure here resurfaces in ``solve``.
+        """
+        try:
+            self.problem.get_problem_data(self.solver)
+        except MemoryError:
+            n_par = sum(p.size for p in self.problem.parameters())
+            n_var = sum(v.size for v in self.problem.variables())
+            raise SolverUnavailableError(
+                f"{self.name}: cvxpy ran out of memory canonicalising the QP "
+                f"({n_var} variables, {n_par} parameter entries): its quadratic-term "
+                "extraction builds a dense variables × parameters array. Use a smaller "
+                "network or horizon, or another backend") from None
+        except Exception:  # noqa: BLE001 - reported by the first solve instead
+            pass
+
+    def _functions(self) -> None:
+        """Stage linearisation ``(F, A, B, L, q, H, g, G)`` of the OCP, mapped over the horizon.
+
+        Also splits the stage Hessian's *structural* pattern into connected
+        components: singletons get a diagonal factor, larger components a dense
+        factor of their own, so the QP keeps the Hessian's sparsity.
+        """
+        nlp, ocp = self.nlp, self.nlp.ocp
+        x, u, p = ocp.x, ocp.u, ocp.p
+        z = ca.vertcat(x, u)
+        l_model = ocp.l - sum((ocp.cost_terms[t] for t in self.opts.drop_cost_terms), ca.SX(0))
+        l_model = ocp.dt * l_model
+        x_next = nlp.step(x, u, p)
+        q, H = ca.gradient(l_model, z), ca.hessian(l_model, z)[0]
+        outs = [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u), l_model, q, H]
+        names = ["x_next", "A", "B", "l", "q", "H"]
+        if ocp.ng:
+            outs += [ocp.g, ca.jacobian(ocp.g, z)]
+            names += ["g", "G"]
+        stage = ca.Function("cqp_stage", [x, u, p], outs, ["x", "u", "p"], names)
+        lT = ocp.l_terminal
+        term = ca.Function("cqp_terminal", [x, p],
+                           [lT, ca.gradient(lT, x), ca.hessian(lT, x)[0]],
+                           ["x", "p"], ["l", "q", "H"])
+        funs = [stage.map(nlp.N), term]
+        if self.opts.compiled and nlp.compiled:
+            funs = compile_functions(funs, f"cqp_{ocp.name}_{nlp.integrator}")
+        self._stage, self._terminal = funs
+        self._names = names
+        self._diag_idx, self._blocks = hessian_blocks(H.sparsity())
+        self._terminal_curved = ca.hessian(lT, x)[0].nnz() > 0
+
+    def _problem(self) -> None:
+        """The DPP cvxpy problem in the step ``(ΔX, ΔU)``; parameters hold the linearisation."""
+        nlp, ocp, o = self.nlp, self.nlp.ocp, self.opts
+        N, nx, nu = nlp.N, nlp.nx, nlp.nu
+        dX = cp.Variable((N + 1, nx), name="dX")
+        dU = cp.Variable((N, nu), name="dU")
+        par: dict[str, Any] = {
+            "dx0": cp.Parameter(nx, name="dx0"),
+            "A": [cp.Parameter((nx, nx), name=f"A{k}") for k in range(N)],
+            "B": [cp.Parameter((nx, nu), name=f"B{k}") for k in range(N)],
+            "gap": cp.Parameter((N, nx), name="gap"),
+            "Rd": cp.Parameter((N, self._diag_idx.size), name="Rd", nonneg=True),
+            "Rb": [[cp.Parameter((b.size, b.size), name=f"Rb{j}_{k}") for k in range(N)]
+                   for j, b in enumerate(self._blocks)],
+            "q": cp.Parameter((N, nx + nu), name="q"),
+            "RN": cp.Parameter((nx, nx), name="RN"),  # used only with a curved terminal cost
+            "qN": cp.Parameter(nx, name="qN"),
+            "du_lo": cp.Parameter((N, nu), name="du_lo"),
+            "du_hi": cp.Parameter((N, nu), name="du_hi"),
+        }
+        cons = [dX[0] == par["dx0"]]
+        cost = 0
+        dZ = cp.hstack([dX[:N], dU])  # row k = Δz_k
+        for k in range(N):
+            cons.append(dX[k + 1] == par["A"][k] @ dX[k] + par["B"][k] @ dU[k] + par["gap"][k])
+            for j, b in enumerate(self._blocks):
+                cost += 0.5 * cp.sum_squares(par["Rb"][j][k] @ dZ[k, b])
+        if self._diag_idx.size:
+            cost += 0.5 * cp.sum_squares(cp.multiply(par["Rd"], dZ[:, self._diag_idx]))
+        cost += cp.sum(cp.multiply(par["q"], dZ))
+        cost += par["qN"] @ dX[N]
+        if self._terminal_curved:
+            cost += 0.5 * cp.sum_squares(par["RN"] @ dX[N])
+        if o.proximal > 0:
+            cost += 0.5 * o.proximal * cp.sum_squares(dU)
+        cons += [dU >= par["du_lo"], dU <= par["du_hi"]]
+        # finite state bounds on x_1..x_N
+        self._xlo_idx = np.flatnonzero(np.isfinite(ocp.x_lb))
+        self._xhi_idx = np.flatnonzero(np.isfinite(ocp.x_ub))
+        if self._xlo_idx.size:
+            par["dx_lo"] = cp.Parameter((N, self._xlo_idx.size), name="dx_lo")
+            cons.append(dX[1:] @ _selector(self._xlo_idx, nx) >= par["dx_lo"])
+        if self._xhi_idx.size:
+            par["dx_hi"] = cp.Parameter((N, self._xhi_idx.size), name="dx_hi")
+            cons.append(dX[1:] @ _selector(self._xhi_idx, nx) <= par["dx_hi"])
+        if ocp.ng:  # linearised path inequalities g(z̄) + G Δz <= 0
+            par["G"] = [cp.Parameter((ocp.ng, nx + nu), name=f"G{k}") for k in range(N)]
+            par["g"] = cp.Parameter((N, ocp.ng), name="g")
+            for k in range(N):
+                cons.append(par["G"][k] @ cp.hstack([dX[k], dU[k]]) + par["g"][k] <= 0)
+        self.slack = None
+        if self.tight.n_pools:
+            S = self.tight.stages
+            n_s = S.size
+            par["slope"] = cp.Parameter((n_s, self.tight.n_pools), name="slope", nonneg=True)
+            par["room"] = cp.Parameter((n_s, self.tight.n_pools), name="room")
+            rows = dX[int(S[0]) : int(S[-1]) + 1]
+            lhs = rows @ _selector(self.tight.mu_idx, nx) + cp.multiply(
+                par["slope"], rows @ _selector(self.tight.var_idx, nx)
+            )
+            if o.slack_weight is None:
+                cons.append(lhs <= par["room"])
+            else:
+                self.slack = cp.Variable((n_s, self.tight.n_pools), name="slack", nonneg=True)
+                cons.append(lhs <= par["room"] + self.slack)
+                cost += o.slack_weight * cp.sum(self.slack)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+        self.params, self.dX, self.dU = par, dX, dU
+        if not self.problem.is_dpp():  # a bug here, not a user error
+            raise RuntimeError("convex-qp: the parametric QP is not DPP")
+        self._u_range = np.where(np.isfinite(ocp.u_ub - ocp.u_lb), ocp.u_ub - ocp.u_lb, 1.0)
+
+    def reset(self) -> None:
+        """Forget the previous run: cvxpy's cached solver object holds OSQP's warm start."""
+        self.qp_solves = 0
+        cache = getattr(self.problem, "_solver_cache", None)
+        if isinstance(cache, dict):
+            cache.clear()
+
+    # ------------------------------------------------------- linearisation
+    def linearise(self, x0: np.ndarray, p: np.ndarray, X: np.ndarray, U: np.ndarray) -> None:
+        """Refill every parameter for the linearisation point ``(X, U)``."""
+        nlp, ocp, o, par = self.nlp, self.nlp.ocp, self.opts, self.params
+        N = nlp.N
+        res = self._stage(X[:-1].T, U.T, p)
+        out = dict(zip(self._names, res, strict=True))
+        nx, nu = nlp.nx, nlp.nu
+        x_next = np.asarray(out["x_next"]).T
+        A = np.asarray(out["A"]).reshape(nx, N, nx).transpose(1, 0, 2)
+        B = np.asarray(out["B"]).reshape(nx, N, nu).transpose(1, 0, 2)
+        H = np.asarray(out["H"]).reshape(nx + nu, N, nx + nu).transpose(1, 0, 2)
+        par["Rd"].value = np.sqrt(np.maximum(H[:, self._diag_idx, self._diag_idx], 0.0))
+        for j, b in enumerate(self._blocks):
+            Rb = psd_factor(H[:, b[:, None], b[None, :]])
+            for k in range(N):
+                par["Rb"][j][k].value = Rb[k]
+        par["dx0"].value = x0 - X[0]
+        par["gap"].value = x_next - X[1:]
+        par["q"].value = np.asarray(out["q"]).T
+        for k in range(N):
+            par["A"][k].value = A[k]
+            par["B"][k].value = B[k]
+        lN, qN, HN = self._terminal(X[-1], p)
+        par["qN"].value = np.asarray(qN).reshape(-1)
+        if self._terminal_curved:
+            par["RN"].value = psd_factor(np.asarray(HN))
+        self.model_cost = float(np.sum(np.asarray(out["l"]))) + float(lN)
+        self.max_gap = float(np.max(np.abs(par["gap"].value), initial=0.0))
+        delta = o.trust_region * self._u_range
+        par["du_lo"].value = np.maximum(ocp.u_lb - U, -delta)
+        par["du_hi"].value = np.minimum(ocp.u_ub - U, delta)
+        if "dx_lo" in par:
+            par["dx_lo"].value = ocp.x_lb[self._xlo_idx] - X[1:, self._xlo_idx]
+        if "dx_hi" in par:
+            par["dx_hi"].value = ocp.x_ub[self._xhi_idx] - X[1:, self._xhi_idx]
+        if ocp.ng:
+            G = np.asarray(out["G"]).reshape(ocp.ng, N, nx + nu).transpose(1, 0, 2)
+            par["g"].value = np.asarray(out["g"]).T
+            for k in range(N):
+                par["G"][k].value = G[k]
+        if self.tight.n_pools:
+            par["slope"].value, par["room"].value = self.tight.slope_and_room(X)
+
+    def predicted_change(self) -> float:
+        """Change of the model merit ``L_model + ρ Σ max(0, violation)`` the QP predicts."""
+        value = float(self.problem.value)
+        if self.slack is not None:
+            now = np.maximum(-self.params["room"].value, 0.0)
+            value -= self.opts.slack_weight * float(np.sum(now))
+        return value
+
+    def solve(self) -> tuple[Status, float, str]:
+        """Solve the QP with the current parameters; never raises."""
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():  # inaccuracy is reported through the status
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=self.solver, warm_start=True,
+                                   **self.solve_kwargs)
+            status = self.status_of(self.problem.status)
+            msg = str(self.problem.status)
+        except cp.error.SolverError as exc:
+            status, msg = Status.NUMERICAL_ERROR, f"SolverError: {exc}"[:200]
+        except (ValueError, ArithmeticError) as exc:  # e.g. NaN parameter values
+            status, msg = Status.NUMERICAL_ERROR, f"{type(exc).__name__}: {exc}"[:200]
+        self.qp_solves += 1
+        if status.ok and (self.dX.value is None or self.dU.value is None
+                          or not np.all(np.isfinite(self.dU.value))):
+            status = Status.NUMERICAL_ERROR
+        return status, time.perf_counter() - t0, msg
+
+def hessian_blocks(pattern: ca.Sparsity) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Split a symmetric sparsity pattern into diagonal entries and dense coupled blocks.
+
+    Returns the indices of 1×1 components with a structural diagonal entry and the
+    index arrays of the larger connected components (variables absent from the
+    pattern have no curvature and appear in neither).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = pattern.size1()
+    rows, cols = (np.asarray(v, dtype=int) for v in pattern.get_triplet())
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    diag, blocks = [], []
+    has_entry = np.zeros(n, dtype=bool)
+    has_entry[rows] = True
+    for c in np.unique(labels):
+        idx = np.flatnonzero((labels == c) & has_entry)
+        if idx.size == 1:
+            diag.append(int(idx[0]))
+        elif idx.size > 1:
+            blocks.append(idx)
+    return np.array(sorted(diag), dtype=int), blocks
+
+
+def _selector(idx: np.ndarray, n: int) -> np.ndarray:
+    """Constant ``(n, len(idx))`` matrix ``S`` with ``(M S)[:, j] = M[:, idx[j]]``."""
+    S = np.zeros((n, idx.size))
+    S[idx, np.arange(idx.size)] = 1.0
+    return S
