@@ -5,17 +5,20 @@ The public API for writing plugins and scripts:
 * a **formulation** is a class with ``build(scenario) -> Problem`` (and optionally
   ``scenarios()``, ``networks()``, ``description``), registered under the entry-point
   group ``mpcbench.formulations``;
-* a **solver backend** is a class ``Backend(variant)`` with ``name``,
-  ``setup(transcription, options)``, ``solve(x0, p, guess) -> Solution`` and
-  ``reset()`` (class attributes ``family``, ``variants``, ``description``,
-  classmethod ``available_variants()``; ``listed = False`` keeps it out of
-  ``mpcbench list``), registered under ``mpcbench.solvers``.
+* a **solver backend** subclasses :class:`Backend` (options as a
+  :class:`BackendOptions` model, :class:`Capabilities` as data, ``prepare`` and
+  ``solve_from``; see :mod:`mpcbench.backend`) — or is any class ``Backend(variant)``
+  with ``name``, ``setup(transcription, options)``, ``solve(x0, p, guess) ->
+  Solution`` and ``reset()`` — registered under ``mpcbench.solvers`` (or in-process
+  with :func:`register`). :func:`pairing_refusal` says why a backend cannot take a
+  problem, before anything is set up.
 
 See the README section "Adding a plugin" for complete, tested examples.
 """
 
 from __future__ import annotations
 
+from mpcbench.backend import Backend, Capabilities, SolveClock, pairing_refusal
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import (
     ConfigError,
@@ -23,12 +26,14 @@ from mpcbench.errors import (
     MpcbenchError,
     SolverUnavailableError,
     UnknownPluginError,
+    UnknownVariantError,
 )
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
-from mpcbench.registry import formulation, solver
+from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
+from mpcbench.registry import formulation, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
 
@@ -36,6 +41,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "OCP",
+    "Backend",
+    "BackendOptions",
+    "Capabilities",
     "ChanceConstraint",
     "ConfigError",
     "Estimator",
@@ -45,14 +53,22 @@ __all__ = [
     "PlanQuality",
     "Plant",
     "Problem",
+    "SolveClock",
     "Solution",
     "Solver",
     "SolverUnavailableError",
     "Status",
+    "TimeLimit",
+    "Tolerance",
     "Transcription",
     "UnknownPluginError",
+    "UnknownVariantError",
+    "Verbose",
+    "WarmStart",
     "formulation",
+    "pairing_refusal",
     "plan_quality",
+    "register",
     "run_closed_loop",
     "run_metrics",
     "solver",

@@ -163,8 +163,11 @@ class Backend:
     option_defaults: ClassVar[Mapping[str, Any]] = {}
     #: native status -> shared status; anything not in it maps to ``numerical_error``
     status_table: ClassVar[Mapping[Any, Status]] = {}
-    #: what cross-backend suites and tests run by default: variant -> options
+    #: what cross-backend suites (``mpcbench bench``, the contract tests) run by
+    #: default: variant -> options
     suite: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    #: ``False`` leaves the backend out of the generated contract tests (fault injection)
+    contract: ClassVar[bool] = True
 
     def __init__(self, variant: str | None = None):
         cls = type(self)
@@ -239,15 +242,14 @@ class Backend:
         raise NotImplementedError
 
 
-def pairing_refusal(solver: str, problem: Any) -> str | None:
-    """One line naming solver and formulation if ``solver`` cannot take ``problem``; else ``None``.
+def pairing_refusal(solver: str, ocp: OCP, formulation: str, scenario: str) -> str | None:
+    """One line naming both if backend ``solver`` cannot take the scenario's OCP; else ``None``.
 
-    ``problem`` is a :class:`~mpcbench.problem.Problem`; the check reads the solver's
-    declared :class:`Capabilities` only (nothing is set up or compiled).
+    Reads the backend's declared :class:`Capabilities` only: nothing is set up or
+    compiled, so a study can refuse an impossible pairing before any work starts.
     """
     from mpcbench import registry
 
-    family, _ = registry.split_solver_name(solver)
-    cls = registry.solver_class(family)
-    where = f"formulation {problem.formulation!r} scenario {problem.scenario!r}"
-    return refusal(capabilities_of(cls), problem.ocp, solver, where)
+    cls = registry.solver_class(registry.split_solver_name(solver)[0])
+    return refusal(capabilities_of(cls), ocp, solver,
+                   f"formulation {formulation!r} scenario {scenario!r}")

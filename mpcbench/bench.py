@@ -54,7 +54,9 @@ class Suite:
     network: str
     settings: dict[str, Any]
     scenarios: tuple[str, ...]
-    solvers: tuple[tuple[str, dict[str, Any]], ...]
+    #: ``(name, options)`` per backend; ``None``: every installed backend's declared
+    #: ``suite`` entries (:func:`mpcbench.registry.suite_solvers`)
+    solvers: tuple[tuple[str, dict[str, Any]], ...] | None = None
     instances: int = 3
     every: int = 8
     seeds: tuple[int, ...] = (0, 1)
@@ -65,11 +67,7 @@ class Suite:
 SUITES = {
     "default": Suite(
         name="default", version=3, network="1d", settings={"N": 15, "regime": "binding"},
-        scenarios=("1S", "2SA"),
-        solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {}), ("sqp:osqp", {"preset": "mpc"}),
-                 ("sqp-rti:osqp", {"preset": "mpc"}), ("cgmres:single", {}),
-                 ("convex-qp:clarabel", {"mode": "rti"})),
-        closed_loop_steps=80, timing_steps=30,
+        scenarios=("1S", "2SA"), closed_loop_steps=80, timing_steps=30,
     ),
 }
 
@@ -87,9 +85,16 @@ class Tolerances:
     timing_rel: float = 0.5
 
 
+def suite_solvers(suite: Suite) -> tuple[tuple[str, dict[str, Any]], ...]:
+    """The suite's ``(name, options)`` per backend, from the registry unless it names them."""
+    if suite.solvers is not None:
+        return suite.solvers
+    return tuple(registry.suite_solvers())
+
+
 def with_options(suite: Suite, assignments: list[str]) -> Suite:
     """The suite with ``SOLVER.KEY=VALUE`` option changes (values parsed as JSON if they can be)."""
-    solvers = apply_option_assignments(dict(suite.solvers), assignments)
+    solvers = apply_option_assignments(dict(suite_solvers(suite)), assignments)
     return replace(suite, solvers=tuple(solvers.items()))
 
 
@@ -129,7 +134,7 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
     if unknown:
         raise ConfigError(f"unknown bench part(s) {sorted(unknown)}; choose from {PARTS}")
     form = registry.formulation("canal", network=suite.network, settings=suite.settings)
-    available = [(n, o) for n, o in suite.solvers if _available(n)]
+    available = [(n, o) for n, o in suite_solvers(suite) if _available(n)]
     out: dict[str, Any] = {"suite": suite.name, "version": suite.version,
                            "parts": list(parts), "machine": _machine(),
                            "solvers": [n for n, _ in available], "metrics": {}}

@@ -38,6 +38,7 @@ from mpcbench import atomic, interrupt, registry, smoke
 from mpcbench.diskspace import on_full_disk
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
+from mpcbench.options import options_text
 from mpcbench.paths import check_output_dir, check_output_file
 from mpcbench.preflight import build_formulation, check_run_count, prepare
 from mpcbench.report import _markdown, tables_markdown, write_report
@@ -195,6 +196,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
+    if args.options:
+        print(options_text(args.options))
+        return 0
     print("Formulations:")
     for name, entry in sorted(registry.plugins(registry.FORMULATIONS).items()):
         if not registry.is_listed(entry):
@@ -274,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "are cached in smoke.json in the compiled-code cache folder.")
     lst.add_argument("--recheck", action="store_true",
                      help="run the solvers' smoke checks again instead of using the cache")
+    lst.add_argument("--options", metavar="SOLVER",
+                     help="print the options of one backend (e.g. sqp or sqp-rti:osqp) with "
+                     "their values, defaults and documentation")
     lst.set_defaults(func=_cmd_list)
     ol = sub.add_parser("openloop", help="open-loop benchmark of the study's solvers")
     ol.add_argument("study", nargs="?", help="study TOML file (default: the quick study)")

@@ -43,6 +43,8 @@ class FaultSolver(Backend):
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
     #: usable in studies, but not shown by ``mpcbench list``
     listed = False
+    #: misbehaves on purpose: not held to the backend contract
+    contract = False
     Options = FaultOptions
 
     def prepare(self, transcription: Any, opts: FaultOptions) -> None:

@@ -180,3 +180,22 @@ def solver_names() -> list[tuple[str, bool, str]]:
             rows.append((name, ok, getattr(cls, "description", "") if ok else
                          "not available on this machine"))
     return rows
+
+
+def suite_solvers() -> list[tuple[str, dict[str, Any]]]:
+    """``(name, options)`` of what cross-backend suites run: each listed backend's
+    ``suite`` entries (its first variant with no options if it declares none) that are
+    available here, by family name."""
+    out = []
+    for family, entry in sorted(plugins(SOLVERS).items()):
+        if not (entry.ok and is_listed(entry)):
+            continue
+        cls = entry.obj
+        suite = dict(getattr(cls, "suite", {}) or {})
+        if not suite:
+            variants = tuple(getattr(cls, "variants", ()))
+            suite = {variants[0]: {}} if variants else {}
+        probe = getattr(cls, "available_variants", None)
+        have = set(probe()) if probe is not None else set(suite)
+        out += [(f"{family}:{v}", dict(o)) for v, o in suite.items() if v in have]
+    return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mpcbench import registry
+from mpcbench.backend import pairing_refusal
 from mpcbench.errors import ConfigError, one_line
 from mpcbench.preflight import build_formulation, options_key, scenario_error
 from mpcbench.study import RunSpec
@@ -83,9 +84,12 @@ def check_setups(runs: list[RunSpec], done: Callable[[RunSpec], bool] | None = N
             if key[0] not in problems:
                 problems[key[0]] = _transcription(forms[okey], run)
             registry.solver(run.solver)  # a name error is invalid input, never skipped
+            # a pairing the backend's declared capabilities exclude: refused unset-up
+            errors[key] = pairing_refusal(run.solver, problems[key[0]].ocp, run.formulation,
+                                          run.scenario)
             try:
-                set_up(run.solver, run.solver_options, problems[key[0]])
-                errors[key] = None
+                if errors[key] is None:
+                    set_up(run.solver, run.solver_options, problems[key[0]])
             except Exception as exc:  # noqa: BLE001 - any set-up failure is reported
                 errors[key] = setup_error(exc)
         if errors[key] is None:

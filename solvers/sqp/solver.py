@@ -256,7 +256,7 @@ class SqpRtiSolver(SqpSolver):
     #: curvature (no line search to catch an over-long exact-Newton step along the
     #: flat robot-effort direction) and the cheaper preparation
     option_defaults = {"convexify": "clip", "qp_fallback": "clarabel"}
-    suite = {"osqp": {"preset": "mpc"}, "clarabel": {"preset": "mpc"}}
+    suite = {"osqp": {"preset": "mpc"}}
 
     def solve_from(self, x0: np.ndarray, p: np.ndarray | None, guess: Solution | None,
                    clock: SolveClock) -> Solution:
