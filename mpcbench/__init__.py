@@ -31,8 +31,8 @@ from mpcbench.errors import (
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
-from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
 from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
+from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
 from mpcbench.registry import formulation, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription

@@ -182,20 +182,24 @@ def solver_names() -> list[tuple[str, bool, str]]:
     return rows
 
 
-def suite_solvers() -> list[tuple[str, dict[str, Any]]]:
-    """``(name, options)`` of what cross-backend suites run: each listed backend's
-    ``suite`` entries (its first variant with no options if it declares none) that are
-    available here, by family name."""
-    out = []
+def solver_variants(select: Any = None) -> list[tuple[str, dict[str, Any], bool]]:
+    """``(name, options, in suite)`` of every available variant of the backends ``select``
+    accepts (default: the listed ones), each backend's declared ``suite`` entries first
+    (its first available variant if it declares none), by family name."""
+    out: list[tuple[str, dict[str, Any], bool]] = []
     for family, entry in sorted(plugins(SOLVERS).items()):
-        if not (entry.ok and is_listed(entry)):
+        if not entry.ok or not (is_listed(entry) if select is None else select(entry.obj)):
             continue
         cls = entry.obj
-        suite = dict(getattr(cls, "suite", {}) or {})
-        if not suite:
-            variants = tuple(getattr(cls, "variants", ()))
-            suite = {variants[0]: {}} if variants else {}
         probe = getattr(cls, "available_variants", None)
-        have = set(probe()) if probe is not None else set(suite)
-        out += [(f"{family}:{v}", dict(o)) for v, o in suite.items() if v in have]
+        have = list(probe()) if probe is not None else list(getattr(cls, "variants", ()))
+        suite = dict(getattr(cls, "suite", {}) or {}) or ({have[0]: {}} if have else {})
+        out += [(f"{family}:{v}", dict(o), True) for v, o in suite.items() if v in have]
+        out += [(f"{family}:{v}", {}, False) for v in have if v not in suite]
     return out
+
+
+def suite_solvers() -> list[tuple[str, dict[str, Any]]]:
+    """``(name, options)`` of what cross-backend suites run (``mpcbench bench``): the
+    ``suite`` entries of every listed backend available here."""
+    return [(name, opts) for name, opts, in_suite in solver_variants() if in_suite]

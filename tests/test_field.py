@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from backend_cases import set_up, suite_params
 
 from formulations.field import FieldFormulation
 from formulations.field.defaults import DEFAULTS
@@ -16,8 +17,8 @@ from mpcbench.errors import FormulationError, UnknownPluginError
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
 
-BACKENDS = ("casadi:ipopt", "casadi:fatrop", "sqp:osqp", "sqp-rti:clarabel", "cgmres:single",
-            "convex-qp:clarabel")
+#: every installed backend (its declared suite by default, its other variants slow)
+BACKENDS = suite_params()
 SMALL = {"N": 10, "rows": 1, "cols": 2}
 
 
@@ -136,11 +137,10 @@ def small_1drone():
     return problem, Transcription(problem.ocp)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_every_backend_runs_a_closed_loop(small_1drone, backend):
+@pytest.mark.parametrize(("backend", "options"), BACKENDS)
+def test_every_backend_runs_a_closed_loop(small_1drone, backend, options):
     problem, tr = small_1drone
-    solver = registry.solver(backend)
-    solver.setup(tr, {})
+    solver = set_up(backend, options, tr)
     trace = run_closed_loop(problem, solver, tr, seed=0, steps=20)
     cols = [c for c in trace.columns if c.startswith(("true_", "state_", "input_"))]
     assert len(trace) == 20 and np.all(np.isfinite(trace[cols].to_numpy()))
@@ -151,12 +151,11 @@ def test_every_backend_runs_a_closed_loop(small_1drone, backend):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["fixed", "1drone", "2drones"])
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_every_backend_on_the_full_field(scenario, backend):
+@pytest.mark.parametrize(("backend", "options"), BACKENDS)
+def test_every_backend_on_the_full_field(scenario, backend, options):
     problem = registry.formulation("field", settings={"N": 10}).build(scenario)
     tr = Transcription(problem.ocp)
-    solver = registry.solver(backend)
-    solver.setup(tr, {})
+    solver = set_up(backend, options, tr)
     trace = run_closed_loop(problem, solver, tr, seed=1, steps=20)
     cols = [c for c in trace.columns if c.startswith(("true_", "state_", "input_"))]
     assert np.all(np.isfinite(trace[cols].to_numpy()))

@@ -11,22 +11,14 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from backend_cases import set_up, suite_params
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.transcription import Transcription
 
-BACKENDS = [
-    ("casadi:ipopt", {}),
-    ("casadi:fatrop", {}),
-    ("sqp:osqp", {"preset": "mpc"}),
-    ("sqp:clarabel", {"preset": "mpc"}),
-    ("sqp-rti:osqp", {"preset": "mpc"}),
-    ("sqp-rti:clarabel", {"preset": "mpc"}),
-    ("cgmres:single", {}),
-    ("convex-qp:clarabel", {"mode": "rti"}),
-    ("convex-qp:osqp", {"mode": "rti"}),
-]
+#: every installed backend (its declared suite by default, its other variants slow)
+BACKENDS = suite_params()
 STEPS = 40
 
 
@@ -43,18 +35,13 @@ def _comparable(trace: pd.DataFrame) -> pd.DataFrame:
     return trace.drop(columns=timing).reset_index(drop=True)
 
 
-@pytest.mark.parametrize(("name", "options"), BACKENDS, ids=[b[0] for b in BACKENDS])
+@pytest.mark.parametrize(("name", "options"), BACKENDS)
 def test_trace_does_not_depend_on_earlier_runs(name, options, problem_and_nlp):
-    try:
-        fresh = registry.solver(name)
-    except Exception as exc:  # noqa: BLE001 - backend not installed here
-        pytest.skip(f"{name} unavailable: {exc}")
     problem, nlp = problem_and_nlp
-    fresh.setup(nlp, dict(options))
+    fresh = set_up(name, options, nlp)
     alone = run_closed_loop(problem, fresh, nlp, seed=1, steps=STEPS)
 
-    reused = registry.solver(name)
-    reused.setup(nlp, dict(options))
+    reused = set_up(name, options, nlp)
     run_closed_loop(problem, reused, nlp, seed=0, steps=STEPS)  # a different run first
     after = run_closed_loop(problem, reused, nlp, seed=1, steps=STEPS)
     pd.testing.assert_frame_equal(_comparable(after), _comparable(alone), check_exact=True)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from backend_cases import set_up, suite_params
 
 from formulations.tanks import TanksFormulation
 from formulations.tanks.defaults import DEFAULTS
@@ -15,8 +16,8 @@ from mpcbench.errors import ConfigError, FormulationError, UnknownPluginError
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
 
-BACKENDS = ("casadi:ipopt", "casadi:fatrop", "sqp:osqp", "sqp-rti:clarabel", "cgmres:single",
-            "convex-qp:clarabel")
+#: every installed backend (its declared suite by default, its other variants slow)
+BACKENDS = suite_params()
 SMALL = {"N": 10}
 
 
@@ -159,11 +160,10 @@ def test_ipopt_and_fatrop_agree_on_the_first_plan(sensing):
     assert plans[0].U[0, 0] < 0  # the robot heads for tank 1
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_every_backend_runs_a_closed_loop(sensing, backend):
+@pytest.mark.parametrize(("backend", "options"), BACKENDS)
+def test_every_backend_runs_a_closed_loop(sensing, backend, options):
     problem, tr = sensing
-    solver = registry.solver(backend)
-    solver.setup(tr, {})
+    solver = set_up(backend, options, tr)
     trace = run_closed_loop(problem, solver, tr, seed=0, steps=20)
     cols = [c for c in trace.columns if c.startswith(("true_", "state_", "input_"))]
     assert len(trace) == 20 and np.all(np.isfinite(trace[cols].to_numpy()))
