@@ -3,7 +3,7 @@
 Names: ``convex-qp:clarabel``, ``convex-qp:osqp``. At each control step the
 stochastic NMPC (thesis (4.34)–(4.37)) is replaced by a convex QP in the step
 ``(Δx, Δu)`` from a linearisation trajectory ``(x̄, ū)`` (the shifted previous
-plan). The QP is modelled **once** in :meth:`ConvexQpSolver.setup` as a cvxpy
+plan). The QP is modelled **once** in :class:`~solvers.convex_qp.model.ParametricQp` as a cvxpy
 problem with :class:`cvxpy.Parameter` s that satisfies DPP, so cvxpy canonicalises
 it on the first solve only; every later solve refills parameter values.
 
