@@ -205,3 +205,28 @@ def test_adding_a_backend_is_one_class_and_its_registration():
     assert sol.status is Status.ACCEPTABLE and np.isfinite(sol.solve_time)
     np.testing.assert_allclose(sol.X, tr.simulate(x0, sol.U))
     assert sol.cost == pytest.approx(tr.cost(sol.X, sol.U, x0))
+
+
+@pytest.mark.parametrize("policy", ["fail", "skip"])
+def test_a_study_refuses_an_impossible_pairing_before_any_set_up(tmp_path, capsys, monkeypatch,
+                                                                 policy):
+    from mpcbench.cli import main
+    from solvers.cgmres import CgmresSolver
+
+    calls: list[str] = []
+    monkeypatch.setattr(CgmresSolver, "prepare", lambda self, *a: calls.append(self.name))
+    study = tmp_path / "s.toml"
+    study.write_text(
+        'name = "lifted"\nformulation = "canal"\nscenarios = ["1S"]\nseeds = 1\n'
+        'duration = 3.0\nexecutor = "serial"\n[formulation_options]\nnetwork = "1d"\n'
+        '[formulation_options.settings]\nN = 6\nregime = "calm"\nchance_form = "lifted"\n'
+        f'[[solvers]]\nname = "cgmres:single"\non_setup_error = "{policy}"\n')
+    code = main(["run", str(study), "-o", str(tmp_path / "res"), "-q", "--no-figures"])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    needle = "cgmres:single cannot take formulation 'canal' scenario '1S': it has 1 path"
+    assert calls == []  # refused from the declared capabilities, nothing set up
+    if policy == "fail":
+        assert code == 2 and len(err) == 1 and needle in err[0]
+    else:
+        assert code == 0 and any(line.startswith("mpcbench: solver cgmres:single skipped on 1S: ")
+                                 and needle in line for line in err)
