@@ -11,6 +11,7 @@ calibration table and figure.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -166,10 +167,34 @@ def _thesis_note(predicted: bool) -> str:
             + ", so compare it with *predicted*.")
 
 
+def swept_settings(store: ResultsStore) -> list[str]:
+    """The settings a study's ``[sweep]`` varied in the store's runs, θ left out (the
+    report groups by θ in any case)."""
+    names: dict[str, None] = {}
+    for rid in store.run_ids():
+        names.update(dict.fromkeys(store.meta(rid).get("config", {}).get("sweep") or []))
+    return [n for n in names if n != "theta"]
+
+
 def _summary(store: ResultsStore) -> pd.DataFrame:
-    """The store's summary with each run's θ and regime (:mod:`mpcbench.calibration`)."""
+    """The store's summary with each run's θ, regime and swept settings
+    (:mod:`mpcbench.calibration`)."""
     summary = store.summary()
-    return summary if summary.empty else with_settings(summary, store)
+    if summary.empty:
+        return summary
+    return with_settings(summary, store, names=("theta", "regime", *swept_settings(store)))
+
+
+def _by_sweep(summary: pd.DataFrame, swept: list[str]):
+    """``(label, runs)`` per combination of the swept settings (one group without a sweep);
+    the label reads ``, q_v = 0.001``."""
+    if not swept:
+        yield "", summary
+        return
+    keys = summary[swept].astype(str)
+    for values, block in summary.groupby([keys[n] for n in swept], sort=False):
+        values = values if isinstance(values, tuple) else (values,)
+        yield "".join(f", {n} = {v}" for n, v in zip(swept, values, strict=True)), block
 
 
 def _networks(summary: pd.DataFrame, store: ResultsStore):
@@ -190,13 +215,15 @@ def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
     if reference is not None:
         choose_reference(solver_labels(summary), reference)  # refuse an unknown name early
     parts = []
+    swept = swept_settings(store)
     for network, netblock, outputs in _networks(summary, store):
-        # ascending θ; runs of unknown θ form one group
-        for _, block in netblock.groupby("theta", sort=True, dropna=False):
-            parts.append(_block_markdown(block, network, outputs, reference))
-        section = calibration_section(netblock)
-        if section:
-            parts.append(f"## Network `{network}`: calibration\n\n" + section)
+        for label, sweepblock in _by_sweep(netblock, swept):
+            # ascending θ; runs of unknown θ form one group
+            for _, block in sweepblock.groupby("theta", sort=True, dropna=False):
+                parts.append(_block_markdown(block, network, outputs, reference, label))
+            section = calibration_section(sweepblock)
+            if section:
+                parts.append(f"## Network `{network}`{label}: calibration\n\n" + section)
     return "\n".join(parts)
 
 
@@ -216,11 +243,13 @@ def _thesis_markdown(block: pd.DataFrame, network: str, metric: str, outputs: li
 
 
 def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
-                    reference: str | None) -> str:
-    """Tables of the runs of one network and θ."""
+                    reference: str | None, sweep_label: str = "") -> str:
+    """Tables of the runs of one network, θ and combination of swept settings
+    (``sweep_label``, see :func:`_by_sweep`)."""
     order = _scenario_order(block)
     span = block["duration"].iloc[0]
-    parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)})\n"]
+    parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)}"
+             f"{sweep_label})\n"]
     for metric, (title, what) in POOL_TABLES.items():
         if pool_columns(block, metric, outputs) is None:
             continue
@@ -256,6 +285,10 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
         summary = full[full["theta"] == shown]
         lines.append(f"Runs of θ = {shown:g}"
                      + ("; the calibration figures below show every θ.\n" if cal else ".\n"))
+    groups = list(_by_sweep(summary, swept_settings(store)))
+    if len(groups) > 1:  # the per-run figures show one combination of the swept settings
+        label, summary = groups[0]
+        lines.append(f"Per-run figures: runs of {label.removeprefix(', ')}.\n")
     times: dict[str, list[np.ndarray]] = {}
     for (_, scenario, solver), grp in summary.groupby(
             [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
@@ -280,15 +313,17 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
 SWEPT_SETTINGS = ("theta",)
 
 
-def comparable_options(options: dict | None) -> dict | None:
-    """Formulation ``options`` without the :data:`SWEPT_SETTINGS`, for comparing runs.
+def comparable_options(options: dict | None, swept: Sequence[str] = ()) -> dict | None:
+    """Formulation ``options`` without the :data:`SWEPT_SETTINGS` and the settings
+    ``swept`` by the study's ``[sweep]``, for comparing runs.
 
     :func:`check_consistent` compares these, so runs that differ only in θ (the
-    calibration study) share a folder; the report groups them by θ.
+    calibration study) or in a swept setting share a folder; the report groups them.
     """
     if not isinstance(options, dict) or not isinstance(options.get("settings"), dict):
         return options
-    settings = {k: v for k, v in options["settings"].items() if k not in SWEPT_SETTINGS}
+    drop = {*SWEPT_SETTINGS, *swept}
+    settings = {k: v for k, v in options["settings"].items() if k not in drop}
     rest = {k: v for k, v in options.items() if k != "settings"}
     return {**rest, "settings": settings} if settings else rest
 
@@ -310,7 +345,7 @@ def check_consistent(store: ResultsStore) -> None:
             cfg.get("formulation_options", {}).get("network", ""))
         files = (meta.get("inputs") or {}).get("files") or {}
         options = with_files_as(cfg.get("formulation_options"), files, lambda sha: "<file>")
-        ident = {"formulation_options": comparable_options(options),
+        ident = {"formulation_options": comparable_options(options, cfg.get("sweep") or ()),
                  "input_files": files,
                  "duration": cfg.get("duration"),
                  "reference_every": cfg.get("reference_every", 0),

@@ -251,6 +251,8 @@ class RunSpec:
     inputs: dict[str, Any] | None = None
     #: ``"skip"``: leave the run out when its solver cannot be set up (not in the run id)
     on_setup_error: Literal["fail", "skip"] = "fail"
+    #: names of the settings the study's ``[sweep]`` varies (the report groups by them)
+    sweep: tuple[str, ...] = ()
 
     @property
     def config(self) -> dict[str, Any]:
@@ -259,6 +261,8 @@ class RunSpec:
         for key in ("solve_time_limit", "run_time_limit"):
             if getattr(self, key) is not None:
                 extra[key] = getattr(self, key)
+        if self.sweep:
+            extra["sweep"] = list(self.sweep)
         return {**extra,
             "formulation": self.formulation,
             "formulation_options": self.formulation_options,
@@ -378,5 +382,6 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     solve_time_limit=solver.solve_time_limit or study.solve_time_limit,
                     run_time_limit=study.run_time_limit,
                     on_setup_error=solver.on_setup_error,
+                    sweep=tuple(study.sweep),
                 ))
     return runs

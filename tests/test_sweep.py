@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import tomllib
 
 from mpcbench.errors import ConfigError
 from mpcbench.study import expand, parse_study
@@ -61,3 +62,28 @@ def test_bad_sweeps_are_one_line_errors_naming_the_field(sweep, words):
         parse_study({**BASE, "sweep": sweep})
     msg = str(info.value)
     assert "\n" not in msg and "sweep" in msg and words in msg
+
+
+def test_a_sweep_of_any_setting_reports_one_section_per_value_and_exits_0(tmp_path):
+    """Runs that differ in a swept setting share a folder; the report groups them."""
+    from mpcbench.cli import main
+
+    study = tmp_path / "s.toml"
+    study.write_text(
+        'name = "s"\nformulation = "canal"\nscenarios = ["1S"]\nseeds = 1\n'
+        'duration = 4.0\nexecutor = "serial"\n'
+        '[formulation_options]\nnetwork = "1d"\nsettings = { N = 5, regime = "calm" }\n'
+        '[sweep]\nq_v = [1e-4, 1e-2]\n[[solvers]]\nname = "sqp-rti:osqp"\n')
+    out = tmp_path / "out"
+    assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
+    text = (out / "report.md").read_text()
+    headers = [line for line in text.splitlines() if line.startswith("## Network")]
+    assert len(headers) == 2, headers
+    assert any("q_v = 0.0001" in h for h in headers) and any("q_v = 0.01" in h for h in headers)
+    assert expand(parse_study(tomllib.loads(study.read_text())))[0].config["sweep"] == ["q_v"]
+
+
+def test_runs_outside_a_sweep_keep_their_run_ids():
+    """Only a study with a ``[sweep]`` records it, so existing results stay resumable."""
+    run = expand(parse_study(BASE))[0]
+    assert "sweep" not in run.config
