@@ -18,7 +18,7 @@ See the README section "Adding a plugin" for complete, tested examples.
 
 from __future__ import annotations
 
-from mpcbench.backend import Backend, Capabilities, SolveClock, pairing_refusal
+from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import (
     ConfigError,
@@ -33,7 +33,7 @@ from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
 from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
-from mpcbench.registry import formulation, register, solver
+from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
 

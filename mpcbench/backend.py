@@ -240,16 +240,3 @@ class Backend:
                    clock: SolveClock) -> Solution:
         """One solve from a finite initial state of the right size (the backend's own part)."""
         raise NotImplementedError
-
-
-def pairing_refusal(solver: str, ocp: OCP, formulation: str, scenario: str) -> str | None:
-    """One line naming both if backend ``solver`` cannot take the scenario's OCP; else ``None``.
-
-    Reads the backend's declared :class:`Capabilities` only: nothing is set up or
-    compiled, so a study can refuse an impossible pairing before any work starts.
-    """
-    from mpcbench import registry
-
-    cls = registry.solver_class(registry.split_solver_name(solver)[0])
-    return refusal(capabilities_of(cls), ocp, solver,
-                   f"formulation {formulation!r} scenario {scenario!r}")

@@ -38,9 +38,9 @@ from mpcbench import atomic, interrupt, registry, smoke
 from mpcbench.diskspace import on_full_disk
 from mpcbench.errors import MpcbenchError, one_line
 from mpcbench.lock import folder_lock
-from mpcbench.options import options_text
 from mpcbench.paths import check_output_dir, check_output_file
 from mpcbench.preflight import build_formulation, check_run_count, prepare
+from mpcbench.registry import options_text
 from mpcbench.report import _markdown, tables_markdown, write_report
 from mpcbench.results import ResultsStore, run_file
 from mpcbench.runner import execute

@@ -22,7 +22,6 @@ test; every problem is one line of one shape::
 
 from __future__ import annotations
 
-import textwrap
 import types
 import typing
 from collections.abc import Mapping
@@ -173,20 +172,3 @@ def describe(model: type[BackendOptions], defaults: Mapping[str, Any] | None = N
         rows.append(OptionDoc(name, domain(field), default,
                               one_line(field.description or "")))
     return rows
-
-
-def options_text(solver: str) -> str:
-    """The options of backend ``solver`` (``family`` or ``family:variant``), as text."""
-    from mpcbench import registry
-
-    cls = registry.solver_class(registry.split_solver_name(solver)[0])
-    model = getattr(cls, "Options", None)
-    if not (isinstance(model, type) and issubclass(model, BackendOptions)):
-        return f"{solver}: options not declared as a model (see its documentation)"
-    lines = [f"Options of {cls.family} ({model.__name__}):"]
-    for row in describe(model, getattr(cls, "option_defaults", {})):
-        lines.append(f"  {row.name} = {row.default!r}    ({row.domain})")
-        lines += [f"      {part}" for part in textwrap.wrap(row.doc, 84)]
-    if model.model_config.get("extra") == "allow":
-        lines.append("  any other name is passed on to the solver unchanged")
-    return "\n".join(lines)

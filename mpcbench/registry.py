@@ -20,12 +20,16 @@ from __future__ import annotations
 
 import importlib
 import os
+import textwrap
 from dataclasses import dataclass
 from functools import cache
 from importlib.metadata import entry_points
 from typing import Any
 
+from mpcbench.backend import capabilities_of, check_variant, refusal
 from mpcbench.errors import ConfigError, SolverUnavailableError, UnknownPluginError
+from mpcbench.ocp import OCP
+from mpcbench.options import BackendOptions, describe
 
 FORMULATIONS = "mpcbench.formulations"
 SOLVERS = "mpcbench.solvers"
@@ -148,8 +152,6 @@ def solver_class(family: str) -> Any:
 
 def solver(name: str) -> Any:
     """A fresh solver backend for ``family:variant`` (e.g. ``casadi:ipopt``)."""
-    from mpcbench.backend import check_variant
-
     family, variant = split_solver_name(name)
     cls = solver_class(family)
     if not getattr(cls, "variants", ()):
@@ -203,3 +205,29 @@ def suite_solvers() -> list[tuple[str, dict[str, Any]]]:
     """``(name, options)`` of what cross-backend suites run (``mpcbench bench``): the
     ``suite`` entries of every listed backend available here."""
     return [(name, opts) for name, opts, in_suite in solver_variants() if in_suite]
+
+
+def pairing_refusal(solver: str, ocp: OCP, formulation: str, scenario: str) -> str | None:
+    """One line naming both if backend ``solver`` cannot take the scenario's OCP; else ``None``.
+
+    Reads the backend's declared :class:`Capabilities` only: nothing is set up or
+    compiled, so a study can refuse an impossible pairing before any work starts.
+    """
+    cls = solver_class(split_solver_name(solver)[0])
+    return refusal(capabilities_of(cls), ocp, solver,
+                   f"formulation {formulation!r} scenario {scenario!r}")
+
+
+def options_text(solver: str) -> str:
+    """The options of backend ``solver`` (``family`` or ``family:variant``), as text."""
+    cls = solver_class(split_solver_name(solver)[0])
+    model = getattr(cls, "Options", None)
+    if not (isinstance(model, type) and issubclass(model, BackendOptions)):
+        return f"{solver}: options not declared as a model (see its documentation)"
+    lines = [f"Options of {cls.family} ({model.__name__}):"]
+    for row in describe(model, getattr(cls, "option_defaults", {})):
+        lines.append(f"  {row.name} = {row.default!r}    ({row.domain})")
+        lines += [f"      {part}" for part in textwrap.wrap(row.doc, 84)]
+    if model.model_config.get("extra") == "allow":
+        lines.append("  any other name is passed on to the solver unchanged")
+    return "\n".join(lines)

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from mpcbench import registry
-from mpcbench.backend import pairing_refusal
 from mpcbench.errors import ConfigError, one_line
 from mpcbench.preflight import build_formulation, options_key, scenario_error
+from mpcbench.registry import pairing_refusal
 from mpcbench.study import RunSpec
 from mpcbench.transcription import Transcription
 
