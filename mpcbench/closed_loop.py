@@ -14,17 +14,25 @@ the loop applies the first input of the last successful plan shifted by the
 number of steps since it was computed (its tail repeated when exhausted); with
 no successful plan yet it applies the input bounds' point nearest zero. Each such
 step is counted in the trace column ``fallback``.
+
+**Time limits** (:mod:`mpcbench.deadline`). A solve still running at its
+``solve_time_limit`` is stopped and the step abandoned: status ``time_limit``, the
+fallback applied, the backend reset (its warm start may be half-updated). A plan
+that returns after the limit counts as late, with the same status. When the
+``run_time_limit`` passes, the solve in progress is stopped too and the run ends
+after that step, marked truncated.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, MutableSequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from mpcbench.deadline import Deadlines
 from mpcbench.optimality import plan_quality, relative_gap
 from mpcbench.problem import Problem
 from mpcbench.solution import Solution, Solver, Status
@@ -55,6 +63,7 @@ def run_closed_loop(
     reference_every: int = 0,
     solve_time_limit: float | None = None,
     run_time_limit: float | None = None,
+    slots: MutableSequence[float] | None = None,
 ) -> pd.DataFrame:
     """Run ``problem`` in closed loop with ``solver`` for ``steps`` control steps.
 
@@ -73,41 +82,75 @@ def run_closed_loop(
         applied), and the backend's plan is measured against it on the common NLP
         (columns ``opt_cost_gap``, ``opt_violation``, ``opt_kkt_*``, ``ref_status``).
     solve_time_limit
-        A plan that takes longer than this (s) arrives too late: the step counts
-        as failed (status ``time_limit``) and the fallback is applied.
+        A solve still running after this (s) is stopped, and a plan that takes
+        longer arrives too late: either way the step counts as failed (status
+        ``time_limit``) and the fallback is applied. The reference solves have the
+        same limit (``ref_status = "time_limit"``).
     run_time_limit
-        Wall-time budget of the whole run (s); when spent, the run stops and the
-        trace so far is returned with ``trace.attrs["truncated"] = True``.
+        Wall-time budget of the whole run (s); when spent, the solve in progress is
+        stopped, the run ends and the trace so far is returned with
+        ``trace.attrs["truncated"] = True``.
+    slots
+        Where the deadlines are published for a supervising process
+        (:class:`mpcbench.deadline.Deadlines`).
     """
-    ocp = problem.ocp
-    dt = problem.sampling_time
     steps = problem.steps if steps is None else int(steps)
     rng = np.random.default_rng(seed)
-    plant, estimator = problem.plant, problem.estimator
-    plant.reset(rng)
+    problem.plant.reset(rng)
     solver.reset()
-    x = estimator.reset(plant)
+    x = problem.estimator.reset(problem.plant)
+    rows: list[dict[str, float]] = []
+    with Deadlines(solve_time_limit, run_time_limit, slots) as clock:
+        truncated = _loop(problem, solver, transcription, steps, rng, x, clock, rows,
+                          progress, reference, reference_every)
+    trace = pd.DataFrame(rows)
+    trace.attrs["truncated"] = truncated
+    if trace.empty:
+        return trace
+    trace["status"] = trace["status"].astype("string")
+    if "ref_status" in trace:
+        trace["ref_status"] = trace["ref_status"].astype("string")
+    return trace
+
+
+def _abandoned(problem: Problem, sol: Solution | None) -> Solution:
+    """The step's solution when its time limit passed: ``sol`` relabelled, or a NaN plan."""
+    if sol is None:
+        ocp = problem.ocp
+        return Solution(X=np.full((ocp.N + 1, ocp.nx), np.nan),
+                        U=np.full((ocp.N, ocp.nu), np.nan), status=Status.TIME_LIMIT)
+    return Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT, iterations=sol.iterations,
+                    solve_time=sol.solve_time, cost=sol.cost, extras=sol.extras)
+
+
+def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps: int,
+          rng: np.random.Generator, x: np.ndarray, clock: Deadlines,
+          rows: list[dict[str, float]], progress: Callable[[int], None] | None,
+          reference: Solver | None, reference_every: int) -> bool:
+    """The steps of :func:`run_closed_loop`, appended to ``rows``; whether it was truncated."""
+    ocp = problem.ocp
+    dt = problem.sampling_time
+    plant, estimator = problem.plant, problem.estimator
     p = ocp.p_default
     guess: Solution | None = None
     plan: Solution | None = None  # last successful plan
     plan_age = 0
-    rows: list[dict[str, float]] = []
     stage_cost = transcription.functions["stage_cost"]
     x_names = [f"state_{n}" for n in ocp.state_names]
     u_names = [f"input_{n}" for n in ocp.input_names]
+    solve_time_limit, run_time_limit = clock.solve_limit, clock.run_limit
     started = time.perf_counter()
-    truncated = False
     for k in range(steps):
         if k and run_time_limit is not None and time.perf_counter() - started > run_time_limit:
-            truncated = True
-            break
+            return True
         t0 = time.perf_counter()
-        sol = solver.solve(x, p, guess)
+        sol, cut = clock.call(solver.solve, x, p, guess)
         wall = time.perf_counter() - t0
-        if solve_time_limit is not None and wall > solve_time_limit and sol.status.ok:
-            sol = Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT,
-                           iterations=sol.iterations, solve_time=sol.solve_time,
-                           cost=sol.cost, extras=sol.extras)
+        if cut or (solve_time_limit is not None and wall > solve_time_limit
+                   and sol.status.ok):
+            if sol is None:
+                solver.reset()  # stopped half-way: its warm start is not to be trusted
+            sol = _abandoned(problem, sol)
         ok = sol.status.ok and np.all(np.isfinite(sol.U[0]))
         if ok:
             plan, plan_age = sol, 0
@@ -138,7 +181,7 @@ def run_closed_loop(
             if isinstance(val, (int, float, np.floating)):
                 row[f"extra_{key}"] = float(val)
         if reference is not None and reference_every and k % reference_every == 0:
-            row.update(_optimality(transcription, reference, sol, x, p))
+            row.update(_optimality(transcription, reference, sol, x, p, clock))
         rows.append(row)
         plant.step(u, dt, rng)
         x = estimator.update(u, plant, dt)
@@ -148,21 +191,16 @@ def run_closed_loop(
             # the estimate itself broke: stop the run, keep what was recorded
             rows[-1]["status"] = Status.NUMERICAL_ERROR.value
             break
-    trace = pd.DataFrame(rows)
-    trace.attrs["truncated"] = truncated
-    if trace.empty:
-        return trace
-    trace["status"] = trace["status"].astype("string")
-    if "ref_status" in trace:
-        trace["ref_status"] = trace["ref_status"].astype("string")
-    return trace
+    return False
 
 
 def _optimality(transcription: Transcription, reference: Solver, sol: Solution,
-                x: np.ndarray, p: np.ndarray) -> dict[str, float | str]:
+                x: np.ndarray, p: np.ndarray, clock: Deadlines) -> dict[str, float | str]:
     """The plan's quality on the common NLP and its gap to the reference's optimum."""
     reference.reset()  # its own multipliers are from steps ago: start from the plan alone
-    ref = reference.solve(x, p, sol if sol.ok else None)
+    ref, cut = clock.call(reference.solve, x, p, sol if sol.ok else None)
+    if cut:
+        ref = Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT)
     mine = plan_quality(transcription, sol, x, p)
     out: dict[str, float | str] = {"ref_status": ref.status.value}
     out.update(mine.as_dict("opt_"))

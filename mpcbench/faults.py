@@ -1,6 +1,9 @@
 """Fault-injection backends, for testing a study set-up against misbehaving solvers.
 
-``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour),
+``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour, in
+Python: a time limit's alarm stops it), ``fault:stuck`` does the same as native code
+that never returns to Python would (signals blocked while it sleeps: only killing
+its process stops it; never use it outside a supervised worker),
 ``fault:raise`` raises from ``solve`` (a buggy backend), ``fault:nan`` returns a NaN
 plan that claims success, ``fault:fail`` returns a failed status with a zero plan,
 ``fault:die`` ends its process at once (a crashed worker; never use it serially).
@@ -13,6 +16,7 @@ retry gets past.
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -24,7 +28,9 @@ from mpcbench.solution import Solution, Status
 
 class FaultSolver:
     family = "fault"
-    variants = ("hang", "raise", "nan", "fail", "die")
+    variants = ("hang", "stuck", "raise", "nan", "fail", "die")
+    #: what ``stuck`` keeps from reaching Python while it sleeps
+    BLOCKED = (signal.SIGALRM, signal.SIGINT, signal.SIGTERM)
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
     #: usable in studies, but not shown by ``mpcbench list``
     listed = False
@@ -56,6 +62,12 @@ class FaultSolver:
                 self.once.touch()
         if variant == "hang":
             time.sleep(self.seconds)
+        if variant == "stuck":
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, self.BLOCKED)
+            try:
+                time.sleep(self.seconds)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, before)
         if variant == "raise":
             raise RuntimeError("injected backend bug")
         if variant == "die":

@@ -1,11 +1,13 @@
-"""Execute a study's runs, serially or on a local process pool, into a results store.
+"""Execute a study's runs, serially, on local worker processes or on Dask, into a store.
 
-Each worker builds the problem and solver of a run itself (CasADi objects do not
-cross processes; compiled code comes from the on-disk cache) and keeps them for
-the next run of the same scenario and solver. Finished runs are skipped, so an
-interrupted study resumes where it stopped. The process pool itself (hang watch,
-retry of a dead worker's run, workers that end with their parent) is
-:mod:`mpcbench.pool`.
+Every executor runs the closed loops in supervised worker processes
+(:mod:`mpcbench.pool`: hard time limits, a dead worker's run retried, workers that
+end with their parent): the serial executor and one-run studies in one worker, the
+process executor in one per core, Dask in one beside each Dask task. Each worker
+builds the problem and solver of a run itself (CasADi objects do not cross
+processes; compiled code comes from the on-disk cache) and keeps them for the next
+run of the same scenario and solver. Finished runs are skipped, so an interrupted
+study resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, MutableSequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -28,7 +30,7 @@ from mpcbench.closed_loop import run_closed_loop
 from mpcbench.diskspace import DiskFullError, disk_full, on_full_disk
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.metrics import run_metrics
-from mpcbench.pool import run_process_pool
+from mpcbench.pool import WorkerDiedError, run_in_worker, run_process_pool
 from mpcbench.preflight import describe, prepare
 from mpcbench.results import ResultsStore
 from mpcbench.study import RunSpec
@@ -36,6 +38,8 @@ from mpcbench.transcription import Transcription
 
 #: seconds to wait for a dask scheduler given by its address
 DASK_CONNECT_TIMEOUT = 10
+#: how often a local Dask cluster retries a run whose Dask worker died
+DASK_RETRIES = 1
 
 _WORKER_CACHE: dict[tuple[str, str], tuple[Any, Any, Transcription]] = {}
 
@@ -73,16 +77,14 @@ def _prepared(run: RunSpec):
 
 def execute_run(run: RunSpec, store_root: str,
                 progress: Callable[[float], None] | None = None,
-                ready: Callable[[], None] | None = None) -> tuple[str, int]:
+                slots: MutableSequence[float] | None = None) -> tuple[str, int]:
     """Run one closed loop and write its trace; returns ``(run_id, steps)``.
 
-    ``progress`` is called with the simulated seconds of every finished step,
-    ``ready`` once the problem is built and the solver set up (compiled), just
-    before the closed loop starts.
+    ``progress`` is called with the simulated seconds of every finished step;
+    ``slots`` receive the run's deadlines for a supervisor (:mod:`mpcbench.deadline`).
+    The per-solve limit is the run's, or :data:`~mpcbench.study.DEFAULT_SOLVE_TIME_LIMIT`.
     """
     problem, solver, transcription, reference = _prepared(run)
-    if ready is not None:
-        ready()
     steps = problem.steps if run.duration is None else int(round(run.duration /
                                                                  problem.sampling_time))
     t0 = time.perf_counter()
@@ -90,8 +92,8 @@ def execute_run(run: RunSpec, store_root: str,
     trace = run_closed_loop(problem, solver, transcription, seed=run.seed, steps=steps,
                             progress=None if progress is None else (lambda k: progress(dt)),
                             reference=reference, reference_every=run.reference_every,
-                            solve_time_limit=run.solve_time_limit,
-                            run_time_limit=run.run_time_limit)
+                            solve_time_limit=run.solve_limit,
+                            run_time_limit=run.run_time_limit, slots=slots)
     wall = time.perf_counter() - t0
     metrics = run_metrics(problem.metrics, trace, problem.ocp.state_names,
                           problem.sampling_time, chance=problem.ocp.chance_constraint,
@@ -190,17 +192,9 @@ def execute(runs: list[RunSpec], store: ResultsStore, executor: str = "process",
     try:
         if executor == "dask":
             _run_dask(todo, store, workers, address, bar, finished)
-        elif executor == "serial" or workers == 1 or len(todo) == 1:
-            for run in todo:
-                try:
-                    execute_run(run, str(store.root), progress=bar.update)
-                except Exception as exc:  # noqa: BLE001 - recorded, study goes on
-                    finished(run, exc)
-                else:
-                    finished(run, None)
         else:
-            run_process_pool(execute_run, todo, str(store.root), workers or os.cpu_count() or 1,
-                             bar, finished)
+            size = 1 if executor == "serial" else workers or os.cpu_count() or 1
+            run_process_pool(execute_run, todo, str(store.root), size, bar, finished)
     except BaseException:
         stopped = True
         raise
@@ -236,9 +230,23 @@ def _record_failures(store: ResultsStore, failures: dict[str, str],
         path.unlink(missing_ok=True)
 
 
+def _dask_task(run: RunSpec, store_root: str) -> str:
+    """A Dask task: ``run`` in a supervised worker process beside the Dask worker."""
+    run_in_worker(execute_run, run, store_root)
+    return run.run_id
+
+
 def _run_dask(todo, store, workers, address, bar, finished) -> None:
+    """The runs as Dask tasks, each in a supervised worker process (:mod:`mpcbench.pool`).
+
+    A local cluster is made with ``allowed-failures`` :data:`DASK_RETRIES`: a run whose
+    Dask worker dies is retried once on another, then fails as a dead worker's run; its
+    worker processes end with this one (Dask's own parent watch, and ours below them).
+    """
     try:
+        import dask
         from dask.distributed import Client, LocalCluster, as_completed
+        from distributed.scheduler import KilledWorker
     except ImportError:
         raise ConfigError("executor 'dask' needs dask.distributed: "
                           "pip install 'mpcbench[dask]'") from None
@@ -249,16 +257,22 @@ def _run_dask(todo, store, workers, address, bar, finished) -> None:
             raise ConfigError(f"dask scheduler {address!r}: {describe(exc)}") from None
         cluster = None
     else:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
+        with dask.config.set({"distributed.scheduler.allowed-failures": DASK_RETRIES}):
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {client.submit(execute_run, r, str(store.root.resolve()), pure=False): r
-                   for r in todo}
+        root = str(store.root.resolve())
+        futures = {client.submit(_dask_task, r, root, pure=False): r for r in todo}
         for fut in as_completed(list(futures)):
             run = futures[fut]
             bar.update(run.duration)
-            finished(run, fut.exception())
+            error = fut.exception()
+            if isinstance(error, KilledWorker):
+                error = WorkerDiedError("its Dask worker died, on the first try and on a "
+                                        "retry on another worker")
+            finished(run, error)
     finally:
         client.close()
         if cluster is not None:

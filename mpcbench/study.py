@@ -9,8 +9,10 @@ options, seeds, duration and where results go::
     seeds = 3                       # a count (0, 1, 2) or an explicit list [4, 7]
     duration = 300.0                # s; default: the formulation's
     output = "results/quick"        # relative to the current directory
-    solve_time_limit = 1.0          # s: a later plan counts as failed (fallback applied)
-    run_time_limit = 3600.0         # s of wall time per run: then it stops, marked truncated
+    solve_time_limit = 1.0          # s: a solve still running is stopped, a later plan
+                                    # counts as failed (fallback applied); default 20 s
+    run_time_limit = 3600.0         # s of wall time per run: then it stops, marked
+                                    # truncated; default: none
     reference_every = 50            # optimality along the closed loop: every 50th step
                                     # also solve by a tight reference (default Ipopt)
     executor = "process"            # "serial", "process" (one worker per core) or "dask"
@@ -29,6 +31,12 @@ options, seeds, duration and where results go::
 
     [sweep]                         # optional: one run set per value of a setting
     theta = [0.5, 0.8, 0.95]        # merged into formulation_options.settings
+
+Time limits hold in every executor: a solve is stopped at its limit from inside
+its worker, or its worker is killed a grace period later if the backend never
+returns to Python (then the run fails; :mod:`mpcbench.pool`). Without
+``solve_time_limit`` the default :data:`DEFAULT_SOLVE_TIME_LIMIT` applies; it does
+not enter the run id, so finished runs stay valid.
 
 A ``sweep`` maps formulation-settings names to non-empty lists of distinct finite
 numbers or strings; with several names the runs cover every combination (their
@@ -74,6 +82,10 @@ else:  # pragma: no cover
 #: a dask scheduler address: [scheme://]host:port, the host possibly an [IPv6] one
 _ADDRESS = r"([A-Za-z][A-Za-z0-9+.-]*://)?(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):[0-9]+/?"
 
+#: per-solve limit (s) of a run whose study and backend set none: a solve still running
+#: then is stopped and its step abandoned (counted as ``time_limit``, fallback applied)
+DEFAULT_SOLVE_TIME_LIMIT = 20.0
+
 #: shared by every model of a study file: unknown fields, NaN/inf and lax casts refused
 STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
@@ -116,7 +128,12 @@ class StudySpec(BaseModel):
     duration: float | None = Field(None, gt=0)
     output: str | None = None
     open_loop: OpenLoopSpec = Field(default_factory=OpenLoopSpec)
+    #: s per solve: a solve still running then is stopped and its step abandoned
+    #: (status ``time_limit``, fallback applied), a later plan counts as failed;
+    #: ``None``: :data:`DEFAULT_SOLVE_TIME_LIMIT` (20 s), kept out of the run id
     solve_time_limit: float | None = Field(None, gt=0)
+    #: s of wall time per run: then the solve in progress is stopped and the run ends,
+    #: marked truncated; ``None``: no limit per run (each solve still has its own)
     run_time_limit: float | None = Field(None, gt=0)
     reference_every: int = Field(0, ge=0)
     reference: SolverSpec = Field(default_factory=lambda: SolverSpec(
@@ -269,6 +286,12 @@ class RunSpec:
             "seed": self.seed,
             "duration": self.duration,
         }
+
+    @property
+    def solve_limit(self) -> float:
+        """The per-solve limit in force: :attr:`solve_time_limit` or the default."""
+        return (DEFAULT_SOLVE_TIME_LIMIT if self.solve_time_limit is None
+                else self.solve_time_limit)
 
     @property
     def run_id(self) -> str:

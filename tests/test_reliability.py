@@ -106,7 +106,7 @@ def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
         "name": "hang", "scenarios": ["1S"], "seeds": 2, "duration": 4.0,
         "run_time_limit": 1.0, "formulation_options": {"network": "1d",
                                                        "settings": {"N": 6}},
-        "solvers": [{"name": "fault:hang", "options": {"seconds": 1e6}},
+        "solvers": [{"name": "fault:stuck", "options": {"seconds": 1e6}},
                     {"name": "casadi:ipopt"}]})
     # compile the ipopt runs' code first: from a cold cache their first step alone can
     # outlast the short grace, and they would be killed as hung
