@@ -220,8 +220,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
     root = Path(args.results)
     if not (root / "runs").is_dir():
         raise MpcbenchError(f"{root} is not a results folder (no runs/ inside)")
-    text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed,
-                        reference=args.reference)
+    with folder_lock(root, wait=args.wait, shared=True):  # never a study's half-way state
+        text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed,
+                            reference=args.reference)
     print(text)
     return 0
 
@@ -298,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="write report.md and figures for a results folder")
     rep.add_argument("results", help="results folder")
     rep.add_argument("--no-figures", action="store_true")
+    rep.add_argument("--wait", action="store_true",
+                     help="if a study is writing the folder, wait for it to finish "
+                     "(default: exit 2)")
     rep.add_argument("--allow-mixed", action="store_true",
                      help="merge runs made with different configurations or versions")
     rep.add_argument("--reference", metavar="SOLVER_LABEL",

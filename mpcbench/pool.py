@@ -93,7 +93,7 @@ def _watch_parent(parent: int) -> None:
         time.sleep(WATCHDOG_PERIOD)
 
 
-def _die_with_parent(parent: int, deathsig: bool) -> None:
+def die_with_parent(parent: int, deathsig: bool) -> None:
     """End this process when ``parent`` ends."""
     if deathsig and sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
@@ -103,6 +103,14 @@ def _die_with_parent(parent: int, deathsig: bool) -> None:
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
                      name="mpcbench-parent-watch").start()
+
+
+def how_it_ended(exitcode: int | None) -> str:
+    """How a process ended, from its exit code: ``killed by SIGKILL``, ``exit code 70``."""
+    if exitcode is not None and exitcode < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-exitcode).name}"
+    return f"exit code {exitcode}"
 
 
 class _PipeProgress:
@@ -138,7 +146,7 @@ def _worker_main(conn: Any, slots: Any, parent: int, deathsig: bool,
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor handles Ctrl-C for all
     with contextlib.suppress(OSError):
         os.setpgid(0, 0)
-    _die_with_parent(parent, deathsig)
+    die_with_parent(parent, deathsig)
     while True:
         try:
             task = conn.recv()
@@ -204,12 +212,6 @@ class Worker:
                     f"than {grace:g} s without stopping: its worker was killed")
         return None
 
-    def describe_death(self) -> str:
-        code = self.process.exitcode
-        if code is not None and code < 0:
-            with contextlib.suppress(ValueError):
-                return f"killed by {signal.Signals(-code).name}"
-        return f"exit code {code}"
 
     def kill(self) -> None:
         with contextlib.suppress(OSError, ValueError):
@@ -319,7 +321,7 @@ class Supervisor:
               retried: set[str], finished: Finished) -> None:
         run = worker.run
         assert run is not None
-        how = worker.describe_death()
+        how = how_it_ended(worker.process.exitcode)
         self._drop(worker)
         if run.run_id in retried:
             finished(run, WorkerDiedError(f"its worker process died ({how}), on the first "

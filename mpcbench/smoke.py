@@ -5,6 +5,12 @@ A backend is *available* when, on the canal 1D ``1S`` problem with a short horiz
 formulation's initial state returns a :class:`~mpcbench.solution.Solution` (of any
 status) without raising. Otherwise it is unavailable, with the reason in one line.
 
+Each check runs in a child process of its own (forked where the system can, so it
+starts at once with the smoke problem already built), so a plugin that crashes its
+process or hangs costs its own verdict only: a check that dies is unavailable with
+the signal or exit code, one whose set-up takes longer than :data:`SETUP_TIMEOUT`
+or whose solve takes longer than :data:`SOLVE_TIMEOUT` is stopped and unavailable.
+
 Verdicts are cached in ``smoke.json`` in the compiled-code cache folder
 (:func:`mpcbench.codegen.cache_dir`, default ``~/.cache/mpcbench``), keyed by the
 backend's name, the versions of :data:`PACKAGES` (mpcbench's among them) and the
@@ -15,7 +21,12 @@ package that provides the plugin with its version, so a second
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import json
+import multiprocessing
+import os
+import signal
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from functools import cache
@@ -26,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from mpcbench import atomic, codegen, registry
+from mpcbench.pool import die_with_parent, how_it_ended
 from mpcbench.preflight import build_formulation, describe
 from mpcbench.setups import set_up, setup_error
 from mpcbench.solution import Solution
@@ -39,6 +51,10 @@ FORMULATION, OPTIONS, SCENARIO = "canal", {"network": "1d", "settings": {"N": HO
 PACKAGES = ("mpcbench", "casadi", "qpsolvers", "osqp", "clarabel")
 #: longest reason shown in ``mpcbench list``
 MAX_REASON = 240
+#: seconds a backend's set-up (code generation and compilation included) may take
+SETUP_TIMEOUT = 300.0
+#: seconds its one solve may take
+SOLVE_TIMEOUT = 60.0
 
 
 @dataclass(frozen=True)
@@ -90,14 +106,66 @@ def smoke_problem() -> SmokeProblem:
                         problem.ocp.p_default)
 
 
+WHERE = f"the canal 1D {SCENARIO} problem (N = {HORIZON})"
+
+
 def check(name: str) -> Verdict:
-    """Set up backend ``name`` on the smoke problem and solve it once."""
-    where = f"the canal 1D {SCENARIO} problem (N = {HORIZON})"
+    """Set up backend ``name`` on the smoke problem and solve it once, in a child process."""
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_check_in_child, args=(name, send, os.getpid()), daemon=True,
+                        name="mpcbench-smoke")
+    child.start()
+    send.close()
+    try:
+        return _await(child, receive)
+    finally:
+        if child.is_alive():
+            child.kill()
+        child.join()
+        receive.close()
+
+
+def _await(child: Any, receive: Any) -> Verdict:
+    """The verdict ``child`` sends, or why none came: it died, or a phase took too long."""
+    phase, limit = "set-up", SETUP_TIMEOUT
+    deadline = time.monotonic() + limit
+    while True:
+        if receive.poll(max(0.0, deadline - time.monotonic())):
+            try:
+                message = receive.recv()
+            except (EOFError, OSError):
+                child.join(timeout=5)
+                return Verdict(False, f"the check's process died during {phase} on {WHERE} "
+                               f"({how_it_ended(child.exitcode)})")
+            if isinstance(message, Verdict):
+                return message
+            phase, limit = "solve", SOLVE_TIMEOUT  # set up: the solve's own time starts
+            deadline = time.monotonic() + limit
+        else:
+            return Verdict(False, f"{phase} on {WHERE} did not finish within {limit:g} s: "
+                           "stopped")
+
+
+def _check_in_child(name: str, send: Any, parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    faulthandler.disable()  # a crash is the verdict, told in one line by the parent
+    die_with_parent(parent, deathsig=False)
+    send.send(check_here(name, lambda: send.send("set up")))
+
+
+def check_here(name: str, set_up_done: Callable[[], None] | None = None) -> Verdict:
+    """The check of backend ``name``, in this process; ``set_up_done`` between the phases."""
+    where = WHERE
     smoke = smoke_problem()
     try:
         solver = set_up(name, {}, smoke.transcription)
     except Exception as exc:  # noqa: BLE001 - any failure of a plugin becomes one line
         return Verdict(False, f"set-up fails on {where}: {setup_error(exc)}")
+    if set_up_done is not None:
+        set_up_done()
     try:
         solution = solver.solve(smoke.x0, smoke.p, None)
     except Exception as exc:  # noqa: BLE001 - any failure of a plugin becomes one line

@@ -4,6 +4,10 @@ cached on disk; plugins marked ``listed = False`` are left out."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,19 +18,21 @@ from mpcbench.solution import Solution, Status
 
 
 class TinyBackend:
-    """A backend whose variant says how it misbehaves; counts its set-ups."""
+    """A backend whose variant says how it misbehaves; logs its set-ups to a file (each
+    smoke check runs in a child process of its own)."""
 
     family = "tiny"
-    variants = ("good", "setup", "solve", "other")
+    variants = ("good", "setup", "solve", "other", "crash", "hang")
     description = "tiny test backend"
-    setups: list[str] = []
+    log: Path = Path("/nonexistent")
 
     def __init__(self, variant: str = "good"):
         self.variant = variant
         self.name = f"tiny:{variant}"
 
     def setup(self, transcription, options=None) -> None:
-        TinyBackend.setups.append(self.variant)
+        with TinyBackend.log.open("a") as fh:
+            fh.write(self.variant + "\n")
         if self.variant == "setup":
             raise RuntimeError("cannot factor\n   the KKT matrix")
         self.nlp = transcription
@@ -39,6 +45,10 @@ class TinyBackend:
             raise ValueError("injected solve bug")
         if self.variant == "other":
             return {"X": None}
+        if self.variant == "crash":
+            os.kill(os.getpid(), signal.SIGSEGV)
+        if self.variant == "hang":
+            time.sleep(3600)
         N, nu = self.nlp.N, self.nlp.nu
         return Solution(X=np.tile(x0, (N + 1, 1)), U=np.zeros((N, nu)),
                         status=Status.MAX_ITER, solve_time=0.0)  # any status will do
@@ -63,8 +73,19 @@ def tiny(monkeypatch, tmp_path):
 
     monkeypatch.setattr(registry, "plugins", plugins)
     monkeypatch.setattr(smoke, "cache_path", lambda: tmp_path / "smoke.json")
-    monkeypatch.setattr(TinyBackend, "setups", [])
+    monkeypatch.setattr(TinyBackend, "log", tmp_path / "setups.log")
+    monkeypatch.setattr(TinyBackend, "variants", TinyBackend.variants[:4])
     return tmp_path / "smoke.json"
+
+
+def _setups() -> list[str]:
+    """The variants set up so far, in the order they were."""
+    log = TinyBackend.log
+    return log.read_text().split() if log.exists() else []
+
+
+def _clear() -> None:
+    TinyBackend.log.unlink(missing_ok=True)
 
 
 def _rows(out: str) -> dict[str, str]:
@@ -92,26 +113,26 @@ def test_list_says_available_only_for_backends_that_set_up_and_solve(tiny, capsy
 def test_the_verdicts_are_cached_and_recheck_runs_them_again(tiny, capsys, monkeypatch):
     assert main(["list"]) == 0
     first = capsys.readouterr()
-    assert sorted(TinyBackend.setups) == ["good", "other", "setup", "solve"]
+    assert sorted(_setups()) == ["good", "other", "setup", "solve"]
     assert tiny.exists()
-    TinyBackend.setups.clear()
+    _clear()
     assert main(["list"]) == 0
     second = capsys.readouterr()
-    assert TinyBackend.setups == [] and second.out == first.out
+    assert _setups() == [] and second.out == first.out
     assert "smoke-checking" not in second.err
     assert main(["list", "--recheck"]) == 0
-    assert capsys.readouterr().out == first.out and len(TinyBackend.setups) == 4
-    TinyBackend.setups.clear()
+    assert capsys.readouterr().out == first.out and len(_setups()) == 4
+    _clear()
     real_version = smoke._version
     monkeypatch.setattr(smoke, "_version",
                         lambda pkg: "99.0" if pkg == "casadi" else real_version(pkg))
     assert main(["list"]) == 0  # another casadi: the cached verdicts no longer apply
-    assert len(TinyBackend.setups) == 4
+    assert len(_setups()) == 4
 
 
 def test_a_new_version_of_the_plugins_package_is_checked_again(tiny, capsys, monkeypatch):
     assert main(["list"]) == 0
-    TinyBackend.setups.clear()
+    _clear()
     before = registry.plugins
 
     def upgraded(group: str) -> dict[str, registry.PluginEntry]:
@@ -120,13 +141,13 @@ def test_a_new_version_of_the_plugins_package_is_checked_again(tiny, capsys, mon
 
     monkeypatch.setattr(registry, "plugins", upgraded)
     assert main(["list"]) == 0
-    assert len(TinyBackend.setups) == 4
+    assert len(_setups()) == 4
 
 
 def test_a_damaged_cache_is_checked_again(tiny, capsys):
     tiny.write_text("{ not json")
     assert main(["list"]) == 0
-    assert len(TinyBackend.setups) == 4
+    assert len(_setups()) == 4
     assert _rows(capsys.readouterr().out)["tiny:good"].startswith("available")
 
 
@@ -148,3 +169,30 @@ def test_the_fault_backend_is_not_listed_but_still_usable(monkeypatch, tmp_path,
 
 def test_casadi_ipopt_passes_the_real_smoke_check():
     assert smoke.check("casadi:ipopt") == smoke.Verdict(True)
+
+
+def test_a_plugin_that_crashes_or_hangs_costs_only_its_own_verdict(tiny, capsys, monkeypatch):
+    monkeypatch.setattr(TinyBackend, "variants", ("good", "crash", "hang"))
+    monkeypatch.setattr(smoke, "SOLVE_TIMEOUT", 2.0)
+    t0 = time.monotonic()
+    assert main(["list"]) == 0
+    assert time.monotonic() - t0 < 60
+    rows = _rows(capsys.readouterr().out)
+    assert rows["tiny:good"].split()[0] == "available"
+    assert rows["tiny:crash"] == ("unavailable  the check's process died during solve on the "
+                                  "canal 1D 1S problem (N = 5) (killed by SIGSEGV)")
+    assert rows["tiny:hang"] == ("unavailable  solve on the canal 1D 1S problem (N = 5) did "
+                                 "not finish within 2 s: stopped")
+
+
+def test_a_set_up_that_hangs_is_stopped_at_its_own_limit(tiny, capsys, monkeypatch):
+    def slow_setup(self, transcription, options=None):
+        time.sleep(3600)
+
+    monkeypatch.setattr(TinyBackend, "variants", ("good",))
+    monkeypatch.setattr(TinyBackend, "setup", slow_setup)
+    monkeypatch.setattr(smoke, "SETUP_TIMEOUT", 1.0)
+    assert main(["list"]) == 0
+    assert _rows(capsys.readouterr().out)["tiny:good"] == (
+        "unavailable  set-up on the canal 1D 1S problem (N = 5) did not finish within 1 s: "
+        "stopped")
