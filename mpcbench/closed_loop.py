@@ -138,10 +138,9 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
     stage_cost = transcription.functions["stage_cost"]
     x_names = [f"state_{n}" for n in ocp.state_names]
     u_names = [f"input_{n}" for n in ocp.input_names]
-    solve_time_limit, run_time_limit = clock.solve_limit, clock.run_limit
-    started = time.perf_counter()
+    solve_time_limit = clock.solve_limit
     for k in range(steps):
-        if k and run_time_limit is not None and time.perf_counter() - started > run_time_limit:
+        if k and clock.run_over():
             return True
         t0 = time.perf_counter()
         sol, cut = clock.call(solver.solve, x, p, guess)

@@ -79,6 +79,10 @@ class Deadlines:
             signal.signal(signal.SIGALRM, self._previous)
         self.slots[SOLVE] = self.slots[RUN] = INF
 
+    def run_over(self) -> bool:
+        """Whether the run's deadline has passed."""
+        return time.monotonic() > self.run_deadline
+
     def call(self, fn: Callable[..., Any], *args: Any) -> tuple[Any, bool]:
         """``(fn(*args), cut)``: ``cut`` when the deadline rang during the call.
 

@@ -203,15 +203,15 @@ class Worker:
         run = self.run
         if run is None:
             return None
-        if now > self.slots[SOLVE] + grace:
+        solve, whole = self.slots[SOLVE], self.slots[RUN]
+        if now > whole + grace and whole <= solve:
+            return (f"the run ran past its run_time_limit of {run.run_time_limit:g} s by more "
+                    f"than {grace:g} s without stopping: its worker was killed")
+        if now > solve + grace:
             return (f"a solve ran past its solve_time_limit of {run.solve_limit:g} s by more "
                     f"than {grace:g} s without returning (the backend does not stop at the "
                     "limit): its worker was killed")
-        if now > self.slots[RUN] + grace:
-            return (f"the run ran past its run_time_limit of {run.run_time_limit:g} s by more "
-                    f"than {grace:g} s without stopping: its worker was killed")
         return None
-
 
     def kill(self) -> None:
         with contextlib.suppress(OSError, ValueError):
