@@ -12,13 +12,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mpcbench import study as study_module
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.deadline import RUN, SOLVE, Deadlines, SolveTimeout
 from mpcbench.faults import FaultSolver
 from mpcbench.results import ResultsStore
 from mpcbench.runner import execute
 from mpcbench.solution import Status
-from mpcbench import study as study_module
 from mpcbench.study import DEFAULT_SOLVE_TIME_LIMIT, expand, parse_study
 
 INF = float("inf")

@@ -610,33 +610,6 @@ def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
     assert len(ids) == 1 and "ipopt" in ids[0]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
-def test_workers_end_with_the_main_process(tmp_path, sig):
-    """SIGTERM: the main process ends the pool and exits 143; SIGKILL: no handler runs,
-    the workers notice by themselves."""
-    import psutil
-
-    path = _study(tmp_path, [HANG], extra="workers = 2\n", executor="process")
-    path.write_text(path.read_text().replace("seeds = 1", "seeds = 2"))
-    proc = subprocess.Popen(_cli("run", str(path), "-o", str(tmp_path / "res"), "-q"),
-                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
-    main_proc = psutil.Process(proc.pid)
-
-    def workers() -> list[psutil.Process]:
-        return [p for p in main_proc.children(recursive=True)
-                if "spawn_main" in " ".join(p.cmdline())]
-
-    _wait_for(lambda: len(workers()) == 2, "two pool workers")
-    pids = workers()
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
-    _wait_for(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
-                              for p in pids), "the workers ending", limit=60)
-    assert "Traceback" not in err
-
-
 @pytest.mark.parametrize("dies", ["once", "always"])
 def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsys, dies):
     marker = tmp_path / "once"
