@@ -45,7 +45,6 @@ from mpcbench.results import ResultsStore, run_file
 from mpcbench.runner import execute
 from mpcbench.setups import check_setups
 from mpcbench.study import (
-    SolverSpec,
     StudySpec,
     apply_option_assignments,
     builtin_study,
@@ -69,7 +68,7 @@ mpcbench: run RUN_ID failed: TYPE: MESSAGE, then how many of how many failed);
 def _cmd_run(args: argparse.Namespace) -> int:
     study = load_study(args.study) if args.study else builtin_study("quick")
     study = with_overrides(study, _run_overrides(study, args))
-    output = check_output_dir(args.output or study.output or f"results/{study.name}",
+    output = check_output_dir(_given(args.output, study.output or f"results/{study.name}"),
                               "results folder")
     check_run_count(study.n_runs, force=args.force)
     runs = expand(study)
@@ -115,12 +114,15 @@ def _run_overrides(study: StudySpec, args: argparse.Namespace) -> dict[str, Any]
         updates["formulation_options"] = {**study.formulation_options,
                                           "network": args.network}
     if args.solver or args.option:
-        solvers = ([SolverSpec(name=n) for n in args.solver] if args.solver
-                   else list(study.solvers))
-        by_label = apply_option_assignments({s.display: dict(s.options) for s in solvers},
-                                            args.option or [])
-        updates["solvers"] = [{**s.model_dump(exclude_unset=True),
-                               "options": by_label[s.display]} for s in solvers]
+        solvers = ([{"name": n} for n in args.solver] if args.solver
+                   else [s.model_dump(exclude_unset=True) for s in study.solvers])
+
+        def label(spec: dict[str, Any]) -> str:
+            return spec.get("label") or spec["name"]
+
+        by_label = apply_option_assignments({label(s): dict(s.get("options", {}))
+                                             for s in solvers}, args.option or [])
+        updates["solvers"] = [{**s, "options": by_label[label(s)]} for s in solvers]
     return updates
 
 
@@ -132,12 +134,17 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     if args.instances:
         spec = spec.model_copy(update={"instances": args.instances})
     preset = openloop.PRESETS[args.preset or spec.preset]
-    output = check_output_dir(args.output or
-                              f"{study.output or 'results/' + study.name}-openloop")
-    solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers]
-    for name, _, _ in solvers:
-        registry.solver(name)
-    prepare(expand(study), force=True)  # every scenario builds: one-line errors, no work
+    output = check_output_dir(_given(args.output,
+                                     f"{study.output or 'results/' + study.name}-openloop"))
+    runs = expand(study)
+    for run in runs:
+        registry.solver(run.solver)
+    # every scenario builds and every backend sets up: one-line errors, before any work
+    runs, skips = check_setups(prepare(runs, force=args.force, horizon_only=True))
+    for skip in skips:
+        print(skip.line, file=sys.stderr)
+    kept = {run.solver_label for run in runs}
+    solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers if s.display in kept]
     form = build_formulation(study.formulation, study.formulation_options)
     output.mkdir(parents=True, exist_ok=True)
     print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
@@ -172,6 +179,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             + ", ".join(bench.SUITES))
     parts = tuple(args.part) if args.part else bench.PARTS
     baseline = bench.load(args.compare) if args.compare else None
+    if baseline is not None:
+        _check_baseline(baseline, bench.SUITES[args.suite], args.compare)
     out = check_output_dir(args.output)  # before the suite runs: its results must land
     if args.save_baseline:
         check_output_file(args.save_baseline, "baseline file")
@@ -192,6 +201,27 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         bench.save(result, args.save_baseline)
     print(text)
     return code
+
+
+def _check_baseline(baseline: dict[str, Any], suite: Any, path: str) -> None:
+    """Refuse, before the suite runs, a baseline ``--compare`` could not compare with."""
+    if baseline.get("suite") != suite.name or baseline.get("version") != suite.version:
+        raise MpcbenchError(
+            f"baseline {path} is suite {baseline.get('suite')!r} v{baseline.get('version')}, "
+            f"this run is {suite.name!r} v{suite.version}: save a new baseline")
+    for solver, metrics in baseline["metrics"].items():
+        if not isinstance(metrics, dict):
+            raise MpcbenchError(f"baseline {path}: metrics.{solver} is not a table of metrics")
+        for name, value in metrics.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise MpcbenchError(f"baseline {path}: metrics.{solver}.{name} is "
+                                    f"{value!r}, not a number")
+
+
+def _given(path: str | None, default: str) -> str:
+    """An output path given on the command line (even an empty one, refused later), or
+    ``default``."""
+    return default if path is None else path
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -281,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     ol.add_argument("--preset", choices=["default", "high_accuracy", "low_accuracy"])
     ol.add_argument("--instances", type=_positive_int, help="instances per scenario")
     ol.add_argument("--output", "-o", help="output folder")
+    ol.add_argument("--force", action="store_true",
+                    help="use a prediction horizon above the size limit")
     ol.add_argument("--quiet", "-q", action="store_true")
     ol.set_defaults(func=_cmd_openloop)
     be = sub.add_parser("bench", help="accuracy/closed-loop/timing regression suite")

@@ -28,16 +28,22 @@ def _check_writable_folder(folder: Path, path: Path, what: str) -> None:
                           "or a read-only file system)")
 
 
+def _not_empty(path: str | Path, what: str) -> Path:
+    if not str(path).strip():
+        raise ConfigError(f"{what}: the path is empty; give a folder or file name")
+    return Path(path)
+
+
 def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
     """``path`` as a folder mpcbench can create or write into; else :class:`ConfigError`."""
-    path = Path(path)
+    path = _not_empty(path, what)
     _check_writable_folder(_existing_ancestor(path), path, what)
     return path
 
 
 def check_output_file(path: str | Path, what: str = "output file") -> Path:
     """``path`` as a file mpcbench can create or replace; else :class:`ConfigError`."""
-    path = Path(path)
+    path = _not_empty(path, what)
     if path.is_dir():
         raise ConfigError(f"{what} {path} is a folder, not a file")
     _check_writable_folder(_existing_ancestor(path.parent), path, what)

@@ -81,9 +81,15 @@ def check_run_count(n_runs: int, force: bool = False) -> None:
                           "pass --force to run it anyway")
 
 
-def _check_size(runs: list[RunSpec], facts: dict[str, ProblemFacts]) -> None:
+def _check_size(runs: list[RunSpec], facts: dict[str, ProblemFacts],
+                horizon_only: bool = False) -> None:
     steps = [round(r.duration / facts[r.group_key[0]].sampling_time) for r in runs]
     horizon = max(f.horizon for f in facts.values())
+    if horizon_only and horizon > MAX_HORIZON:
+        raise ConfigError(f"prediction horizon N up to {horizon:,} (limit {MAX_HORIZON:,}); "
+                          "pass --force to use it anyway")
+    if horizon_only:
+        return
     if len(runs) > MAX_RUNS or max(steps) > MAX_STEPS_PER_RUN or horizon > MAX_HORIZON:
         raise ConfigError(
             f"study too large: {len(runs):,} runs, up to {max(steps):,} steps per run "
@@ -92,13 +98,16 @@ def _check_size(runs: list[RunSpec], facts: dict[str, ProblemFacts]) -> None:
             "pass --force to run it anyway")
 
 
-def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
+def prepare(runs: list[RunSpec], force: bool = False,
+            horizon_only: bool = False) -> list[RunSpec]:
     """``runs`` checked and completed: every distinct problem built once, durations and
     :mod:`inputs <mpcbench.inputs>` (file hashes, version, fingerprint) filled in.
 
     Raises :class:`ConfigError` (one line naming the scenario or field) when a problem
     cannot be built, a duration is shorter than the sampling time, or, unless
-    ``force``, the study exceeds the size limits. Runs prepared before pass unchanged.
+    ``force``, the study exceeds the size limits (``horizon_only``: the horizon's
+    alone, for commands that do not run the study's runs). Runs prepared before pass
+    unchanged.
     """
     if all(r.duration is not None and r.inputs is not None for r in runs):
         return runs
@@ -120,5 +129,5 @@ def prepare(runs: list[RunSpec], force: bool = False) -> list[RunSpec]:
                               f"shorter than its sampling time {fact.sampling_time:g} s")
         out.append(replace(run, duration=duration, inputs=inputs[okey]))
     if out and not force:
-        _check_size(out, facts)
+        _check_size(out, facts, horizon_only)
     return out

@@ -80,7 +80,10 @@ else:  # pragma: no cover
 
 
 #: a dask scheduler address: [scheme://]host:port, the host possibly an [IPv6] one
-_ADDRESS = r"([A-Za-z][A-Za-z0-9+.-]*://)?(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):[0-9]+/?"
+_ADDRESS = (r"([A-Za-z][A-Za-z0-9+.-]*://)?(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
+            r":(?P<port>[0-9]{1,5})/?")
+#: a solver name: FAMILY or FAMILY:VARIANT
+_SOLVER_NAME = r"[^:\s]+(:[^:\s]+)?"
 
 #: per-solve limit (s) of a run whose study and backend set none: a solve still running
 #: then is stopped and its step abandoned (counted as ``time_limit``, fallback applied)
@@ -99,6 +102,14 @@ class SolverSpec(BaseModel):
     solve_time_limit: float | None = Field(None, gt=0)
     #: what a set-up failure of this backend does: stop the study, or leave its runs out
     on_setup_error: Literal["fail", "skip"] = "fail"
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not re.fullmatch(_SOLVER_NAME, v):
+            raise ValueError(f"{v!r} is not a solver name like FAMILY or FAMILY:VARIANT "
+                             "(e.g. casadi:ipopt; see mpcbench list)")
+        return v
 
     @property
     def display(self) -> str:
@@ -154,6 +165,8 @@ class StudySpec(BaseModel):
     @model_validator(mode="after")
     def _sweep_not_also_set(self) -> StudySpec:
         settings = self.formulation_options.get("settings") or {}
+        if not isinstance(settings, dict):
+            return self  # the formulation refuses it, naming the field
         both = sorted(set(self.sweep) & set(settings))
         if both:
             raise ValueError(f"sweep.{both[0]} is also set in formulation_options.settings; "
@@ -184,8 +197,10 @@ class StudySpec(BaseModel):
     @field_validator("address")
     @classmethod
     def _address(cls, v: str | None) -> str | None:
-        if v is not None and not re.fullmatch(_ADDRESS, v):
-            raise ValueError(f"{v!r} is not a scheduler address like tcp://HOST:PORT")
+        match = None if v is None else re.fullmatch(_ADDRESS, v)
+        if v is not None and (match is None or not 0 < int(match.group("port")) < 65536):
+            raise ValueError(f"{v!r} is not a scheduler address like tcp://HOST:PORT "
+                             "(PORT 1 to 65535)")
         return v
 
     @field_validator("scenarios")
