@@ -610,15 +610,21 @@ def test_sigterm_stops_in_one_line_exit_143_and_keeps_finished_runs(tmp_path):
     assert len(ids) == 1 and "ipopt" in ids[0]
 
 
-@pytest.mark.parametrize("dies", ["once", "always"])
-def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capsys, dies):
+@pytest.mark.parametrize(("executor", "dies"), [
+    ("process", "once"), ("process", "always"), ("serial", "always"),
+    pytest.param("dask", "once", marks=pytest.mark.slow),
+    pytest.param("dask", "always", marks=pytest.mark.slow)])
+def test_a_dead_workers_run_is_retried_once_and_the_others_go_on(tmp_path, capfd, executor,
+                                                                  dies):
+    """Under Dask the notice of the retry comes from the Dask worker's process: the
+    output of every process is read."""
     marker = tmp_path / "once"
     once = f'\noptions = {{ once = "{marker}" }}' if dies == "once" else ""
     study = _study(tmp_path, [GOOD, f'name = "fault:die"\nlabel = "die"{once}'],
-                   extra="workers = 2\n", executor="process")
+                   extra="workers = 2\n", executor=executor)
     out = tmp_path / "res"
     code = _run(study, out)
-    err = _lines(capsys.readouterr().err)
+    err = [line for line in _lines(capfd.readouterr().err) if line.startswith("mpcbench: ")]
     assert any(line.startswith("mpcbench: a worker died running") for line in err)
     finished = ResultsStore(out).run_ids()
     assert any("osqp" in r for r in finished)  # the other run goes on
