@@ -1,9 +1,13 @@
 """Fault-injection backends, for testing a study set-up against misbehaving solvers.
 
-``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour),
+``fault:hang`` never returns (sleeps ``options["seconds"]``, default an hour, in
+Python: a time limit's alarm stops it), ``fault:stuck`` does the same as native code
+that never returns to Python would (signals blocked while it sleeps: only killing
+its process stops it; never call it outside a supervised worker),
 ``fault:raise`` raises from ``solve`` (a buggy backend), ``fault:nan`` returns a NaN
 plan that claims success, ``fault:fail`` returns a failed status with a zero plan,
-``fault:die`` ends its process at once (a crashed worker; never use it serially).
+``fault:die`` ends its process at once (a crashed worker; never call it outside a
+supervised worker).
 
 ``options["once"]``, a file path: misbehave only while that file does not exist
 (the first misbehaviour creates it), then act like ``fault:fail``: a fault that a
@@ -17,6 +21,7 @@ see it too); a script can call ``registry.register("fault", FaultSolver)``.
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -39,7 +44,9 @@ class FaultOptions(BackendOptions):
 
 class FaultSolver(Backend):
     family = "fault"
-    variants = ("hang", "raise", "nan", "fail", "die")
+    variants = ("hang", "stuck", "raise", "nan", "fail", "die")
+    #: what ``stuck`` keeps from reaching Python while it sleeps
+    BLOCKED = (signal.SIGALRM, signal.SIGINT, signal.SIGTERM)
     description = "fault injection (hangs, raises, NaN plans, failures) for testing"
     #: usable in studies, but not shown by ``mpcbench list``
     listed = False
@@ -61,6 +68,12 @@ class FaultSolver(Backend):
                 self.once.touch()
         if variant == "hang":
             time.sleep(self.opts.seconds)
+        if variant == "stuck":
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, self.BLOCKED)
+            try:
+                time.sleep(self.opts.seconds)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, before)
         if variant == "raise":
             raise RuntimeError("injected backend bug")
         if variant == "die":
