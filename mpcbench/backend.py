@@ -112,7 +112,8 @@ def check_variant(cls: type, variant: str | None) -> str:
         return variants[0]
     if variant not in variants + tuple(getattr(cls, "hidden_variants", ())):
         raise UnknownVariantError(
-            f"unknown variant {variant!r} of solver {cls.family!r}; choose from "
+            f"unknown solver '{cls.family}:{variant}'; choose a variant of "
+            f"{cls.family!r}: "
             + ", ".join(f"{cls.family}:{v}" for v in variants))
     return variant
 
