@@ -3,7 +3,8 @@
 The public API for writing plugins and scripts:
 
 * a **formulation** is a class with ``build(scenario) -> Problem`` (and optionally
-  ``scenarios()``, ``networks()``, ``description``), registered under the entry-point
+  ``scenarios()``, ``networks()``, ``description``, ``fingerprint()``,
+  ``reference_tables()``), registered under the entry-point
   group ``mpcbench.formulations``;
 * a **solver backend** is a class ``Backend(variant)`` with ``name``,
   ``setup(transcription, options)``, ``solve(x0, p, guess) -> Solution`` and
@@ -27,7 +28,7 @@ from mpcbench.errors import (
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
-from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
+from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTable
 from mpcbench.registry import formulation, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
@@ -45,6 +46,7 @@ __all__ = [
     "PlanQuality",
     "Plant",
     "Problem",
+    "ReferenceTable",
     "Solution",
     "Solver",
     "SolverUnavailableError",

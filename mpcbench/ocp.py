@@ -24,19 +24,21 @@ from mpcbench.errors import FormulationError
 class ChanceConstraint:
     """The chance constraint a formulation's barrier stands for, as data.
 
-    ``P(x_µ,i ≤ upper_i for every i) ≥ theta`` with ``x_µ`` the states of group
-    ``mean_group`` and their variances in ``variance_group`` (thesis (4.29)–(4.30));
-    the stage cost carries it as the relaxed log barrier (4.31). Backends that
-    replace the barrier by another relaxation (the convex-QP's tightening) read
-    the limits from here instead of from a formulation's defaults. Variances are
-    floored at ``variance_floor`` wherever a standard deviation is taken.
+    ``P(x_µ,i ≤ upper_i for every i) ≥ theta`` with ``x_µ`` the states of the OCP's
+    state group ``mean_group`` and their variances those of ``variance_group``
+    (thesis (4.29)–(4.30)); the stage cost carries it as the relaxed log barrier
+    (4.31). Backends that replace the barrier by another relaxation (the convex-QP's
+    tightening) and the metrics read the limits and groups from here instead of from
+    a formulation's defaults. Variances are floored at ``variance_floor`` wherever a
+    standard deviation is taken.
     """
 
     upper: tuple[float, ...]
     theta: float
+    #: state group of the means ``x_µ`` and of their variances, as the OCP names them
+    mean_group: str
+    variance_group: str
     variance_floor: float = 0.0
-    mean_group: str = "level_mean"
-    variance_group: str = "level_variance"
 
     def __post_init__(self) -> None:
         upper = tuple(float(v) for v in np.asarray(self.upper, dtype=float).reshape(-1))

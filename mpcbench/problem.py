@@ -5,11 +5,14 @@ See ``ARCHITECTURE.md``, contract *Formulation*: ``build(scenario) -> Problem``.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP
 
 
@@ -50,9 +53,32 @@ class MetricSpec:
     travel_groups: tuple[tuple[int, ...], ...] = ()
 
 
+@dataclass(frozen=True)
+class ReferenceTable:
+    """Published per-output numbers of one measure, which a report prints beside its own.
+
+    A formulation offers them by metric name from ``reference_tables()`` (optional;
+    e.g. the canal's thesis Tables 5.1/5.2 for ``violation_pct`` and ``mae``).
+    """
+
+    #: heading, e.g. ``"Thesis Table 5.1 (C/GMRES, 50 runs)"``
+    title: str
+    #: the label of its rows beside a study's own, e.g. ``"thesis (C/GMRES)"``
+    source: str
+    #: scenario -> one value per output, in the order of the metric spec's names
+    rows: Mapping[str, Sequence[float]]
+    #: what the published measure is, when its name could mislead
+    note: str = ""
+
+
 @dataclass
 class Problem:
-    """One scenario of a formulation, ready for a closed loop."""
+    """One scenario of a formulation, ready for a closed loop.
+
+    ``sampling_time`` is the closed loop's step, which plant and estimator are
+    stepped with; it must be the OCP's shooting interval ``horizon / N``, since the
+    loop shifts the previous plan by one interval per step.
+    """
 
     formulation: str
     scenario: str
@@ -63,6 +89,13 @@ class Problem:
     sampling_time: float
     duration: float
     info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not math.isclose(self.sampling_time, self.ocp.dt, rel_tol=1e-9):
+            raise FormulationError(
+                f"{self.formulation} {self.scenario}: sampling time {self.sampling_time} s "
+                f"differs from the OCP's shooting interval horizon/N = {self.ocp.dt} s; "
+                "build both from one time step")
 
     @property
     def steps(self) -> int:

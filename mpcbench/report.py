@@ -2,7 +2,8 @@
 
 ``write_report(results_dir)`` writes ``report.md`` and ``figures/*.png`` into the
 results folder and returns the Markdown text. Per network and θ: per-pool tables of
-every violation measure the runs have and of MAE, beside the thesis' numbers; the
+every violation measure the runs have and of MAE, beside the published numbers the
+formulation offers (``reference_tables()``, e.g. the canal's thesis tables); the
 chance-constraint measures, paired differences against a reference backend and a
 ranking (:mod:`mpcbench.sections`); the solver table. Runs of several θ add a
 calibration table and figure.
@@ -16,13 +17,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mpcbench import atomic
+from mpcbench import atomic, registry
 from mpcbench.calibration import thetas, with_settings
 from mpcbench.errors import ConfigError
 from mpcbench.inputs import with_files_as
 from mpcbench.markdown import markdown_table as _markdown
 from mpcbench.measures import pool_columns, with_derived
 from mpcbench.paired import choose_reference, solver_labels
+from mpcbench.problem import ReferenceTable
 from mpcbench.results import ResultsStore
 from mpcbench.sections import (
     calibration_section,
@@ -32,7 +34,6 @@ from mpcbench.sections import (
     ranking_section,
     regime_and_theta,
 )
-from mpcbench.thesis import PUBLISHED
 
 
 def _network_of(row: pd.Series) -> str:
@@ -46,8 +47,6 @@ def _scenario_order(block: pd.DataFrame) -> list[str]:
     """Scenarios in the formulation's own order (the thesis' row order), then the rest."""
     present = list(dict.fromkeys(block["scenario"]))
     try:
-        from mpcbench import registry
-
         cls = registry.plugins(registry.FORMULATIONS)[block["formulation"].iloc[0]].obj
         canonical = list(cls.scenarios())
     except (KeyError, AttributeError, TypeError):
@@ -67,25 +66,40 @@ def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
     return g
 
 
-def thesis_table(network: str, metric: str, scenarios: list[str]) -> pd.DataFrame | None:
-    if network not in PUBLISHED:
+def reference_tables(block: pd.DataFrame) -> dict[str, ReferenceTable]:
+    """The published tables the runs' formulation offers, by metric (``{}`` if none).
+
+    The formulation is built with the first run's options and asked for its
+    ``reference_tables()``; a formulation without the method, or one that can no
+    longer be built (a network file since moved), offers none.
+    """
+    try:
+        options = json.loads(block["formulation_options"].iloc[0]) or {}
+        form = registry.formulation(block["formulation"].iloc[0], **options)
+        return dict(form.reference_tables())
+    except Exception:  # noqa: BLE001 - no published numbers is a report without them
+        return {}
+
+
+def published_table(table: ReferenceTable | None, scenarios: list[str]) -> pd.DataFrame | None:
+    """``table``'s rows of ``scenarios``, one column per output, or ``None``."""
+    if table is None:
         return None
-    _, table = PUBLISHED[network]
-    rows = [[s] + list(table[metric][s]) for s in scenarios if s in table[metric]]
+    rows = [[s] + list(table.rows[s]) for s in scenarios if s in table.rows]
     if not rows:
         return None
     n = len(rows[0]) - 1
     return pd.DataFrame(rows, columns=["scenario"] + [str(i + 1) for i in range(n)])
 
 
-def thesis_comparison(block: pd.DataFrame, network: str, outputs: list[str],
-                      order: list[str]) -> pd.DataFrame | None:
-    """Our violation measures beside the thesis' per scenario and pool (means over seeds).
+def published_comparison(block: pd.DataFrame, table: ReferenceTable | None, outputs: list[str],
+                         order: list[str]) -> pd.DataFrame | None:
+    """Our violation measures beside the published ones per scenario and output.
 
     Rows per scenario: each backend's mean predicted violation probability (when the
-    runs have it), each backend's share of samples above the limit, the thesis' value.
+    runs have it), each backend's share of samples above the limit, the published value.
     """
-    pub = thesis_table(network, "violation_pct", order)
+    pub = published_table(table, order)
     if pub is None or pub.shape[1] - 1 != len(outputs):
         return None
     labels = solver_labels(block)
@@ -93,15 +107,15 @@ def thesis_comparison(block: pd.DataFrame, network: str, outputs: list[str],
                                           ("violation_pct", "share of samples"))
                 if pool_columns(block, m, outputs)]
     rows = []
-    for _, thesis_row in pub.iterrows():
-        scenario = thesis_row["scenario"]
+    for _, pub_row in pub.iterrows():
+        scenario = pub_row["scenario"]
         for m, name in measures:
             for solver in labels:
                 runs = block[(block["scenario"] == scenario) & (block["solver_label"] == solver)]
                 if not runs.empty:
                     means = runs[pool_columns(block, m, outputs)].mean().tolist()
                     rows.append([scenario, solver, name] + means)
-        rows.append([scenario, "thesis (C/GMRES)", "as printed"] + thesis_row.iloc[1:].tolist())
+        rows.append([scenario, table.source, "as printed"] + pub_row.iloc[1:].tolist())
     cols = ["scenario", "source", "measure"] + [str(i + 1) for i in range(len(outputs))]
     return pd.DataFrame(rows, columns=cols)
 
@@ -152,18 +166,19 @@ POOL_TABLES = {
     "mae": ("Mean MAE", "Mean |true level − reference|."),
 }
 
-def _thesis_note(predicted: bool) -> str:
-    """Which measure each row of the thesis comparison is (``predicted``: the runs have it)."""
-    thesis = ("the thesis' \"Mean constraint violations [%]\" is evidently the mean "
-              "predicted violation probability, a continuous quantity (entries such as "
-              "2e-12 % lie far below one sample in 50 × 2000)")
+def _violation_note(predicted: bool, published: str) -> str:
+    """Which measure each row of the violation comparison is (``predicted``: the runs have
+    it); ``published`` says what the published column measures, if its name could mislead."""
+    ours = "*share of samples* is our % of samples above the limit"
+    if predicted:
+        ours = ("*predicted* is our mean predicted violation probability 100·(1 − p_i) "
+                "(4.29); " + ours)
+    if not published:
+        return ours + "."
     if not predicted:
-        return ("*share of samples* is our % of samples above the limit; " + thesis
-                + ", which these runs do not record (they predate it): the two columns "
-                "measure different things.")
-    return ("*predicted* is our mean predicted violation probability 100·(1 − p_i) (4.29); "
-            "*share of samples* is our % of samples above the limit; " + thesis
-            + ", so compare it with *predicted*.")
+        return (f"{ours}; {published}, which these runs do not record (they predate it): "
+                "the two columns measure different things.")
+    return f"{ours}; {published}, so compare it with *predicted*."
 
 
 def _summary(store: ResultsStore) -> pd.DataFrame:
@@ -200,25 +215,26 @@ def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
     return "\n".join(parts)
 
 
-def _thesis_markdown(block: pd.DataFrame, network: str, metric: str, outputs: list[str],
-                     order: list[str]) -> str:
-    """The thesis' table of ``metric`` (violations: beside ours), or ``""``."""
-    label = f"Thesis {PUBLISHED.get(network, ('', None))[0]} (C/GMRES, 50 runs)"
+def _published_markdown(block: pd.DataFrame, tables: dict[str, ReferenceTable], metric: str,
+                        outputs: list[str], order: list[str]) -> str:
+    """The published table of ``metric`` (violations: beside ours), or ``""``."""
+    table = tables.get(metric)
     if metric == "violation_pct":
-        both = thesis_comparison(block, network, outputs, order)
+        both = published_comparison(block, table, outputs, order)
         if both is None:
             return ""
-        note = _thesis_note("predicted" in set(both["measure"]))
-        return (f"{label} beside ours (means over seeds). Which measure each row is: "
+        note = _violation_note("predicted" in set(both["measure"]), table.note)
+        return (f"{table.title} beside ours (means over seeds). Which measure each row is: "
                 f"{note}\n\n{_markdown(both)}\n")
-    pub = thesis_table(network, metric, order) if metric == "mae" else None
-    return "" if pub is None else f"{label}:\n\n{_markdown(pub)}\n"
+    pub = published_table(table, order) if metric == "mae" else None
+    return "" if pub is None else f"{table.title}:\n\n{_markdown(pub)}\n"
 
 
 def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
                     reference: str | None) -> str:
     """Tables of the runs of one network and θ."""
     order = _scenario_order(block)
+    tables = reference_tables(block)
     span = block["duration"].iloc[0]
     parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)})\n"]
     for metric, (title, what) in POOL_TABLES.items():
@@ -226,7 +242,7 @@ def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
             continue
         parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n\n{what}\n")
         parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
-        parts.append(_thesis_markdown(block, network, metric, outputs, order))
+        parts.append(_published_markdown(block, tables, metric, outputs, order))
     labels = solver_labels(block)
     ref = reference if reference in labels else choose_reference(labels)
     parts += [chance_section(block, order), paired_section(block, ref), ranking_section(block),

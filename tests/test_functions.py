@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from formulations.canal import CanalFormulation
-from formulations.canal import functions as fn
+from formulations.sensing import functions as fn
 
 
 def val(expr) -> float:

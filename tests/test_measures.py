@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from scipy.stats import norm
 
-from formulations.canal import functions as fn
+from formulations.sensing import functions as fn
 from mpcbench.metrics import ACTIVE_MARGIN, run_metrics
 from mpcbench.ocp import ChanceConstraint
 from mpcbench.problem import MetricSpec
@@ -16,7 +16,9 @@ from mpcbench.problem import MetricSpec
 SPEC = MetricSpec(names=("A", "B"), reference=np.array([10.0, 10.0]),
                   upper=np.array([11.0, 12.0]))
 STATE_NAMES = ("level_A", "level_B", "var_A", "var_B")
-GROUPS = {"level_mean": (0, 1), "level_variance": (2, 3)}
+#: the chance constraint's groups, named by the problem (not the canal's names)
+GROUPS = {"means": (0, 1), "variances": (2, 3)}
+GROUP_NAMES = {"mean_group": "means", "variance_group": "variances"}
 
 
 def _trace(true_a, true_b, mean_a, mean_b, var_a, var_b, **extra) -> pd.DataFrame:
@@ -56,7 +58,7 @@ def test_equal_counts_different_depths_differ_in_exceedance():
 
 def test_predicted_violation_known_exceedance_probability():
     """Mean one standard deviation below the limit: p = Φ(1), 1 − p = 15.87 %."""
-    chance = ChanceConstraint(upper=(11.0, 12.0), theta=0.8, variance_floor=1e-8)
+    chance = ChanceConstraint(upper=(11.0, 12.0), theta=0.8, **GROUP_NAMES, variance_floor=1e-8)
     sigma_a, sigma_b = 0.5, 0.25
     trace = _trace([10.0] * 3, [10.0] * 3, [11.0 - sigma_a] * 3, [12.0 - 2 * sigma_b] * 3,
                    [sigma_a**2] * 3, [sigma_b**2] * 3)
@@ -71,7 +73,7 @@ def test_predicted_violation_known_exceedance_probability():
 
 
 def test_chance_active_share_counts_steps_below_the_margin():
-    chance = ChanceConstraint(upper=(11.0, 12.0), theta=0.8, variance_floor=1e-8)
+    chance = ChanceConstraint(upper=(11.0, 12.0), theta=0.8, **GROUP_NAMES, variance_floor=1e-8)
     # step 0: far from the limits (Π p ≈ 1, margin 0.2); steps 1-2: mean at A's limit (p_A = 0.5)
     trace = _trace([10.0] * 3, [10.0] * 3, [10.0, 11.0, 11.0], [10.0] * 3,
                    [1e-4] * 3, [1e-4] * 3)
@@ -84,7 +86,7 @@ def test_probabilities_match_the_formulation_barrier_expression():
     """The numeric (4.29) equals the CasADi expression the stage cost uses, floor included."""
     rng = np.random.default_rng(3)
     floor = 5e-4
-    chance = ChanceConstraint(upper=(11.0,), theta=0.8, variance_floor=floor)
+    chance = ChanceConstraint(upper=(11.0,), theta=0.8, **GROUP_NAMES, variance_floor=floor)
     mu, v = ca.SX.sym("mu"), ca.SX.sym("v")
     f = ca.Function("p", [mu, v], [fn.satisfaction_probability(mu, v, 11.0, floor)])
     means = rng.uniform(9.0, 12.0, 200)
@@ -95,7 +97,7 @@ def test_probabilities_match_the_formulation_barrier_expression():
 
 
 def test_zero_floor_and_zero_variance_give_a_step():
-    chance = ChanceConstraint(upper=(11.0,), theta=0.5, variance_floor=0.0)
+    chance = ChanceConstraint(upper=(11.0,), theta=0.5, **GROUP_NAMES, variance_floor=0.0)
     p = chance.probabilities(np.array([[10.0], [12.0]]), np.array([[0.0], [0.0]]))
     assert p[:, 0].tolist() == [1.0, 0.0]
 

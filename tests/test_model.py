@@ -24,7 +24,7 @@ def test_euler_keeps_predicted_variances_above_v_min(scenario):
     v_min = form.settings.v_min
     for _ in range(3000):
         robots = rng.uniform(-10, 10, model.n_r)  # robots jump anywhere, worst case
-        v = np.asarray(step(v, robots)).reshape(-1)
+        v = np.asarray(step(v, robots, form.settings.dt)).reshape(-1)
         assert np.all(v > v_min)
 
 
@@ -37,7 +37,7 @@ def test_no_robot_scenario_holds_the_variance_at_its_equilibrium(regime):
     step = model.numeric()["variance_step"]
     v = np.full(model.n_p, 0.2)
     for _ in range(500):
-        v = np.asarray(step(v, np.zeros(0))).reshape(-1)
+        v = np.asarray(step(v, np.zeros(0), s.dt)).reshape(-1)
     r = s.disturbance_variance / abs(s.b_sigma)
     equilibrium = s.v_min + r * np.sqrt(s.eps) / np.sqrt(1 - r**2)
     np.testing.assert_allclose(v, equilibrium, rtol=1e-9)

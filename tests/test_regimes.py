@@ -18,28 +18,35 @@ def _model(settings=None, network="1d", scenario="1S"):
     return CanalFormulation(network, settings).model(scenario)
 
 
+def _disturbance(model) -> tuple[np.ndarray, np.ndarray]:
+    """Per pool: the mean level drift with the gates shut (µ_w of (4.9)) and σ²_w."""
+    shut = np.zeros(model.n_u)
+    drift = np.asarray(model.numeric()["mean_rhs"](model.spec.initial, shut)).ravel()
+    return drift, model.spec.disturbance_variance
+
+
 def test_default_regime_is_binding_and_documented():
     assert DEFAULT_REGIME == "binding" == DEFAULTS.regime
     assert set(REGIMES) >= {"calm", "binding"}
     for regime in REGIMES.values():
         assert regime.description and regime.disturbance_variance > 0
-    m = _model()
-    np.testing.assert_array_equal(m.mu_w, REGIMES["binding"].disturbance_mean)
-    np.testing.assert_array_equal(m.sigma2_w, REGIMES["binding"].disturbance_variance)
+    mu_w, sigma2_w = _disturbance(_model())
+    np.testing.assert_array_equal(mu_w, REGIMES["binding"].disturbance_mean)
+    np.testing.assert_array_equal(sigma2_w, REGIMES["binding"].disturbance_variance)
 
 
 def test_calm_regime_restores_the_mild_values():
-    m = _model({"regime": "calm"})
-    np.testing.assert_array_equal(m.mu_w, -1e-3)
-    np.testing.assert_array_equal(m.sigma2_w, 1e-3)
+    mu_w, sigma2_w = _disturbance(_model({"regime": "calm"}))
+    np.testing.assert_array_equal(mu_w, -1e-3)
+    np.testing.assert_array_equal(sigma2_w, 1e-3)
     assert CanalFormulation("1d", {"regime": "calm"}).build("1S").info["settings"][
         "regime"] == "calm"
 
 
 def test_explicit_values_override_the_regime_in_any_order():
-    m = _model({"disturbance_variance": 0.02, "regime": "calm"})
-    np.testing.assert_array_equal(m.sigma2_w, 0.02)
-    np.testing.assert_array_equal(m.mu_w, -1e-3)
+    mu_w, sigma2_w = _disturbance(_model({"disturbance_variance": 0.02, "regime": "calm"}))
+    np.testing.assert_array_equal(sigma2_w, 0.02)
+    np.testing.assert_array_equal(mu_w, -1e-3)
 
 
 def test_network_scales_and_absolute_values_per_pool():

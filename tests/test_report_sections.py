@@ -55,16 +55,19 @@ def _metrics(solver_shift: float, seed: int, theta: float, new: bool) -> dict[st
 
 def write_runs(root, thetas=(0.8, 0.95), seeds=(0, 1), new=True, theta_in_options=True,
                solvers=(("casadi:ipopt", 0.0), ("sqp:osqp", 1.0)),
-               network="1d") -> ResultsStore:
-    """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed."""
+               network="1d", formulation="canal") -> ResultsStore:
+    """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed.
+
+    ``network=None`` leaves the option out (a formulation without networks)."""
     store = ResultsStore(root)
     state_names = ["robot_x"] + [f"mean_{p}" for p in POOLS] + [f"var_{p}" for p in POOLS]
     for theta in thetas:
         for label, shift in solvers:
             for seed in seeds:
-                options = {"network": network,
-                           "settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
-                config = {"formulation": "canal", "formulation_options": options,
+                options = {"settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
+                if network is not None:
+                    options["network"] = network
+                config = {"formulation": formulation, "formulation_options": options,
                           "scenario": "1S", "solver": label, "solver_label": label,
                           "solver_options": {}, "seed": seed, "duration": float(STEPS)}
                 meta = {"config": config, "metrics": _metrics(shift, seed, theta, new),
@@ -246,3 +249,18 @@ def test_figures_of_runs_on_two_networks_do_not_overwrite_each_other(tmp_path):
     write_report(tmp_path, allow_mixed=True)
     names = {p.name for p in (tmp_path / "figures").glob("run_*.png")}
     assert {"run_1d_1S_casadi-ipopt_seed0.png", "run_2d_1S_casadi-ipopt_seed0.png"} <= names
+
+
+@pytest.mark.parametrize("network, title", [("1d", "Thesis Table 5.1"), ("2d", "Thesis Table 5.2")])
+def test_published_tables_come_from_the_formulation(tmp_path, network, title):
+    write_runs(tmp_path, thetas=(0.8,), network=network)
+    text = tables_markdown(ResultsStore(tmp_path))
+    assert f"{title} (C/GMRES, 50 runs) beside ours" in text
+    assert f"{title} (C/GMRES, 50 runs):" in text  # the MAE table
+
+
+def test_a_formulation_without_published_tables_gets_none(tmp_path):
+    """Runs of the tanks on a scenario the thesis' tables also name: no thesis table."""
+    write_runs(tmp_path, thetas=(0.8,), network=None, formulation="tanks")
+    text = tables_markdown(ResultsStore(tmp_path))
+    assert "Mean MAE per pool" in text and "Thesis" not in text and "thesis" not in text

@@ -38,7 +38,7 @@ def test_registry_builds_every_scenario_with_canal_groups():
         assert set(ocp.cost_terms) >= {"tracking", "barrier"}
     with pytest.raises(UnknownPluginError, match="choose from"):
         form.build("swimming")
-    with pytest.raises(ConfigError, match="unknown TanksSettings"):
+    with pytest.raises(ConfigError, match="unknown tanks setting"):
         TanksFormulation({"tank_count": 3})
     with pytest.raises(FormulationError, match="unstable"):
         TanksFormulation({"dt": 3.0}).build("sensing")
@@ -52,7 +52,7 @@ def test_proximity_and_variance_step_match_hand_values():
     np.testing.assert_allclose(rho, [s.L / math.sqrt(s.L**2 + 1.0),
                                      s.L / math.sqrt(s.L**2 + 9.0)], rtol=1e-12)  # (3.3)
     v = np.array([0.05, 0.2])
-    got = np.asarray(num["variance_step"](v, x_r)).ravel()
+    got = np.asarray(num["variance_step"](v, x_r, s.dt)).ravel()
     want = []
     for vi, d in zip(v, (1.0, 3.0), strict=True):
         quartic = (s.potential_saturation * math.tanh(d**2 / s.R**2 / s.potential_saturation))**2

@@ -1,8 +1,12 @@
 """Canal formulation plugin: the thesis' irrigation canals with robots in the loop.
 
 ``CanalFormulation(network="1d").build("1S")`` gives the :class:`~mpcbench.problem.Problem`
-of Table 5.1's row "1 robot S". Scenarios: ``none``, ``1S``, ``2S``, ``1SA``, ``2SA``.
-Networks: the presets ``1d`` and ``2d`` or a TOML file (see :mod:`.network`).
+of Table 5.1's row "1 robot S". Scenarios: ``none``, ``1S``, ``2S``, ``1SA``, ``2SA``
+(and ``<n>S``/``<n>SA`` for any team). Networks: the presets ``1d`` and ``2d`` or a
+TOML file (see :mod:`.network`). The canal is a process description (:mod:`.model`)
+on the shared chapter-3 layer :mod:`formulations.sensing`; what only canals have is
+here: the network, the gates, the disturbance regimes (:mod:`.defaults`), the
+thesis' published tables (:mod:`.published`) and the choice of the lifted chance form.
 """
 
 from __future__ import annotations
@@ -12,11 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from formulations.canal.defaults import DEFAULTS, CanalSettings
-from formulations.canal.model import SCENARIOS, CanalModel, Scenario
+from formulations.canal.model import SCENARIOS, canal_spec
 from formulations.canal.network import Network, preset_names
-from formulations.canal.simulation import CanalEstimator, CanalPlant
+from formulations.canal.published import PUBLISHED
+from formulations.sensing.formulation import Scenario, SensingFormulation
+from formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.errors import UnknownPluginError
-from mpcbench.problem import MetricSpec, Problem
+from mpcbench.problem import ReferenceTable
 
 __all__ = ["CanalFormulation", "CanalSettings", "Network", "SCENARIOS", "Scenario"]
 
@@ -24,7 +30,7 @@ __all__ = ["CanalFormulation", "CanalSettings", "Network", "SCENARIOS", "Scenari
 TABLE_SCENARIOS = {"1d": ("none", "1S", "2S", "1SA", "2SA"), "2d": ("none", "1S", "1SA", "2SA")}
 
 
-class CanalFormulation:
+class CanalFormulation(SensingFormulation):
     """Irrigation canal SMPC (thesis chapters 4–5) on a given network.
 
     Parameters
@@ -37,11 +43,16 @@ class CanalFormulation:
 
     name = "canal"
     description = "irrigation canal networks with sensing/actuating robots (thesis ch. 4-5)"
+    DEFAULTS = DEFAULTS
+    SCENARIOS = SCENARIOS
+    settings: CanalSettings
 
     def __init__(self, network: str | Path | Network = "1d",
                  settings: dict[str, Any] | None = None):
         self.network = network if isinstance(network, Network) else Network.load(network)
-        self.settings: CanalSettings = DEFAULTS.with_overrides(settings)
+        #: the preset the network was loaded as, if any (published tables are per preset)
+        self.preset = network if isinstance(network, str) and network in preset_names() else None
+        super().__init__(settings)
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything a run depends on beyond the study: resolved settings and the network.
@@ -52,47 +63,35 @@ class CanalFormulation:
                 "network": self.network.spec.model_dump(mode="json", by_alias=True)}
 
     @staticmethod
-    def scenarios() -> dict[str, str]:
-        return {k: v.description for k, v in SCENARIOS.items()}
-
-    @staticmethod
     def networks() -> list[str]:
         return preset_names()
 
-    def model(self, scenario: str) -> CanalModel:
-        """The model of a named scenario; ``"<n>S"``/``"<n>SA"`` give n robots (any n)."""
-        if scenario in SCENARIOS:
-            return CanalModel(self.network, SCENARIOS[scenario], self.settings)
-        match = re.fullmatch(r"([1-9][0-9]?)(SA|S)", scenario)
+    def scenario(self, name: str) -> Scenario:
+        """A named scenario; ``"<n>S"``/``"<n>SA"`` give n robots (any n)."""
+        if name in SCENARIOS:
+            return SCENARIOS[name]
+        match = re.fullmatch(r"([1-9][0-9]?)(SA|S)", name)
         if match is None:
             raise UnknownPluginError(
-                f"unknown canal scenario {scenario!r}; choose from {', '.join(SCENARIOS)} "
+                f"unknown canal scenario {name!r}; choose from {', '.join(SCENARIOS)} "
                 "(or '<n>S' / '<n>SA' for n robots)"
             )
         n, kind = int(match[1]), match[2]
         desc = f"{n} robots sensing" + (" and actuating" if kind == "SA" else "")
-        return CanalModel(self.network, Scenario(scenario, n, kind == "SA", desc),
-                          self.settings)
+        return Scenario(name, n, kind == "SA", desc)
 
-    def build(self, scenario: str) -> Problem:
-        model = self.model(scenario)
+    def spec(self, scenario: Scenario) -> ProcessSpec:
+        return canal_spec(self.network, self.settings, scenario)
+
+    def lifted(self) -> bool:
+        return self.settings.chance_form == "lifted"
+
+    def info(self, model: SensingModel) -> dict[str, Any]:
         net = self.network
-        travel = tuple(tuple(range(j * model.d, (j + 1) * model.d)) for j in range(model.n_r))
-        return Problem(
-            formulation=self.name,
-            scenario=scenario,
-            ocp=model.ocp(),
-            plant=CanalPlant(model),
-            estimator=CanalEstimator(model),
-            metrics=MetricSpec(
-                names=tuple(net.pool_names),
-                reference=net.pool_array("reference"),
-                upper=net.pool_array("max"),
-                travel_groups=travel,
-            ),
-            sampling_time=self.settings.dt,
-            duration=self.settings.duration,
-            info={"network": net.name, "settings": self.settings.as_dict(),
-                  "pool_positions": net.positions.tolist(),
-                  "gate_links": net.links(), "dimension": net.dimension},
-        )
+        return {"network": net.name, "settings": self.settings.as_dict(),
+                "pool_positions": net.positions.tolist(),
+                "gate_links": net.links(), "dimension": net.dimension}
+
+    def reference_tables(self) -> dict[str, ReferenceTable]:
+        """The thesis' Table 5.1 or 5.2 for the presets ``1d`` and ``2d`` (:mod:`.published`)."""
+        return dict(PUBLISHED.get(self.preset, {}))

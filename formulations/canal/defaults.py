@@ -5,17 +5,9 @@ leaves open; they are chosen so that uncertainty matters: an unvisited pool's
 predicted variance reaches the chance constraint's margin in about 200 s, a robot
 crosses the 1D network in 20 s, so in scenario ``1S`` the robot has to patrol.
 
-Numerical choices are explained where they are made:
-
-* ``eps = 0.04`` and ``dt = 1 s``: the variance equation (4.12) has slope
-  ``∂v̇/∂v = B_σ² P / √ε`` at its floor; explicit Euler keeps every variance above
-  ``v_min`` exactly when ``Δτ |B_σ²| / √ε < 1`` (here 0.5). The model checks this
-  when it is built. With the thesis-like ``ε = 1e-4`` the slope is −10 and Euler
-  steps drive variances negative.
-* ``variance_floor``: the CDF (4.29) uses a smoothly floored variance, so a
-  solver's iterate with a negative variance still gets a finite probability.
-* ``barrier_delta``: the log barrier (4.31) is exact above ``Π p − θ = δ`` and
-  quadratic below, so it is finite everywhere.
+The numerical choices the canal shares with every robot-sensed family (``eps``
+and ``dt`` for a stable Euler step of (4.12), ``variance_floor``, ``barrier_delta``)
+are explained in :mod:`formulations.sensing.settings`.
 
 **Disturbance regimes** (:data:`REGIMES`). ``calm`` keeps the earlier values
 (withdrawal 1e-3, variance rate 1e-3 per s): the joint probability stays far above
@@ -40,11 +32,11 @@ drains, so their scenarios trade tracking for violations as the thesis' do.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import Any, ClassVar
 
+from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import ConfigError
-from mpcbench.settings import with_strict_overrides
 
 #: ``binding``'s withdrawal (level units per s) and variance rate (level² per s)
 BINDING_MEAN = -5e-3
@@ -82,93 +74,46 @@ DEFAULT_REGIME = "binding"
 
 
 @dataclass(frozen=True)
-class CanalSettings:
-    """Weights, model constants and numerical settings of the canal SMPC."""
+class CanalSettings(SensingSettings):
+    """:class:`~formulations.sensing.settings.SensingSettings` plus the canal's own numbers.
 
-    # --- cost (4.35), thesis §5.1
-    q_l: float = 0.1  # thesis: level tracking weight
-    q_v: float = 1e-7  # thesis: distance-times-variance weight
-    r_r: float = 0.1  # thesis: robot velocity (quartic) weight
-    r_p: float = 0.1  # thesis: gate flow weight
-    gamma: float = 0.1  # thesis: barrier weight
-    # --- disturbance (4.1): a named regime, each value overridable
+    The disturbance (4.1) comes from a named regime, each value overridable; ``R``
+    and ``duration`` are the canal's.
+    """
+
     #: which entry of REGIMES set the disturbance values below
     regime: str = DEFAULT_REGIME
     #: mean of w per pool, level units per s (negative: net withdrawal)
     disturbance_mean: float = REGIMES[DEFAULT_REGIME].disturbance_mean
     #: variance rate σ²_w of w per pool, level² per s
     disturbance_variance: float = REGIMES[DEFAULT_REGIME].disturbance_variance
-    # --- variance model (4.12)-(4.20)
-    b_sigma: float = -0.1  # thesis: B_σ² = −0.1 I
-    eps: float = 0.04  # ε of the smooth sign (4.14)
-    v_min: float = 1e-3  # variance the robot resets a pool to (4.13)
-    alpha: float = 0.01  # α of the smoothed norm (4.19)
     R: float = 1.0  # potential radius (4.15)
-    potential_saturation: float = 1e3  # cap of (d/R)² inside the quartic
-    variance_floor: float = 5e-4  # smooth floor of σ² in (4.29)
-    # --- chance constraint (4.29)-(4.31)
-    theta: float = 0.8  # joint satisfaction probability
-    barrier_delta: float = 0.01  # relaxed-barrier threshold
     #: "joint": the barrier on Π p_i in the stage cost (4.30)-(4.31), as in the
     #: thesis; "lifted": the same constraint with s = log Π p_i as an extra input
     #: and the path inequality s <= Σ log p_i (sparse Hessian; not for cgmres)
     chance_form: str = "joint"
-    # --- measurement and actuation (3.3)-(3.6)
-    L: float = 0.25  # proximity length: rho = 0.1 at 2.5 (a neighbour pool)
-    T_obs: float = 5.0  # measurement time constant (3.4), s
-    # --- robots (4.21)
-    robot_speed: float = 1.0  # |u_r| bound per axis, units/s
-    # --- time
-    dt: float = 1.0  # sampling time = shooting interval, s
-    N: int = 30  # intervals in the horizon (T = N dt = 30 s)
-    duration: float = 2000.0  # closed-loop length, s (thesis §5)
-    # --- initial controller state
-    variance0: float = 0.01  # initial predicted variance of every pool
+    duration: float = 2000.0  # closed-loop length, s (thesis §5); T = N dt = 30 s
+
+    FAMILY: ClassVar[str] = "canal"
 
     def __post_init__(self) -> None:
-        positive = ("eps", "v_min", "R", "L", "T_obs", "robot_speed", "dt", "barrier_delta",
-                    "variance_floor", "potential_saturation", "duration", "variance0")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"canal setting {name!r} must be > 0, got {getattr(self, name)}")
-        for name in ("q_l", "q_v", "r_r", "r_p", "gamma", "disturbance_variance"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"canal setting {name!r} must be >= 0, got "
-                                  f"{getattr(self, name)}")
-        if not self.b_sigma < 0:
-            raise ConfigError(f"canal setting 'b_sigma' must be < 0 (a visit lowers the "
-                              f"variance), got {self.b_sigma}")
-        if not 0 < self.theta < 1:
-            raise ConfigError(f"canal setting 'theta' must be in (0, 1), got {self.theta}")
-        if not (isinstance(self.N, int) and self.N >= 1):
-            raise ConfigError(f"canal setting 'N' must be an integer >= 1, got {self.N!r}")
+        super().__post_init__()
         if self.chance_form not in ("joint", "lifted"):
             raise ConfigError(f"canal setting 'chance_form' must be 'joint' or 'lifted', "
                               f"got {self.chance_form!r}")
-        if self.alpha <= 0 or self.alpha >= 1:
-            raise ConfigError(f"canal setting 'alpha' must be in (0, 1), got {self.alpha}")
         if self.regime not in REGIMES:
             raise ConfigError(f"canal setting 'regime' must be one of {', '.join(REGIMES)}, "
                               f"got {self.regime!r}")
 
-    def with_overrides(self, overrides: dict[str, Any] | None) -> CanalSettings:
-        """A copy with ``overrides`` applied, strictly typed; unknown keys are a ConfigError.
-
-        A ``regime`` sets the disturbance values first; ``disturbance_mean`` and
-        ``disturbance_variance`` given beside it override the regime's.
-        """
-        if not overrides:
-            return self
-        base = self
+    def _before(self, overrides: dict[str, Any]) -> CanalSettings:
+        """A ``regime`` sets the disturbance values first; ``disturbance_mean`` and
+        ``disturbance_variance`` given beside it override the regime's."""
         name = overrides.get("regime") if isinstance(overrides, dict) else None
         regime = REGIMES.get(name) if isinstance(name, str) else None
-        if regime is not None:  # an unknown name fails in the checks below
-            base = replace(self, disturbance_mean=regime.disturbance_mean,
-                           disturbance_variance=regime.disturbance_variance)
-        return with_strict_overrides(base, overrides, "canal")
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        if regime is None:  # an unknown name fails in the checks
+            return self
+        return replace(self, disturbance_mean=regime.disturbance_mean,
+                       disturbance_variance=regime.disturbance_variance)
 
 
 DEFAULTS = CanalSettings()

@@ -35,6 +35,7 @@ a margin of 4–7 units, so their growing variance costs nothing), two drones sh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from formulations.sensing.settings import SensingSettings
 
@@ -58,6 +59,8 @@ class FieldSettings(SensingSettings):
     disturbance_variance: float = 2e-3  # σ²_w per cell, (10 K)² per s
     margin: float = 0.5  # drone workspace beyond the outer cell centres
     duration: float = 300.0  # closed-loop length, s
+
+    FAMILY: ClassVar[str] = "field"
 
 
 DEFAULTS = FieldSettings()

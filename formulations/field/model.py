@@ -6,32 +6,20 @@ baseline), ``1drone`` and ``2drones`` (mobile sensors in the plane, accuracy (3.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
 from formulations.field.defaults import FieldSettings
-from formulations.sensing.model import ProcessSpec, SensingModel
+from formulations.sensing.formulation import Scenario, scenario_table
+from formulations.sensing.model import ProcessSpec
 from mpcbench.errors import FormulationError
 
-
-@dataclass(frozen=True)
-class FieldScenario:
-    name: str
-    robots: int
-    description: str
-
-
-SCENARIOS: dict[str, FieldScenario] = {
-    s.name: s
-    for s in (
-        FieldScenario("fixed", 0, "fixed sensors: every cell measured exactly"),
-        FieldScenario("1drone", 1, "one drone measures the cells (3.3)"),
-        FieldScenario("2drones", 2, "two drones measure the cells (3.3)"),
-    )
-}
+SCENARIOS: dict[str, Scenario] = scenario_table(
+    Scenario("fixed", 0, False, "fixed sensors: every cell measured exactly"),
+    Scenario("1drone", 1, False, "one drone measures the cells (3.3)"),
+    Scenario("2drones", 2, False, "two drones measure the cells (3.3)"),
+)
 
 
 def irradiance(s: FieldSettings) -> np.ndarray:
@@ -112,9 +100,5 @@ def field_spec(s: FieldSettings, scenario: str) -> ProcessSpec:
         flows=tuple(f"row{r + 1}" for r in range(s.rows)),
         flow_lb=np.full(s.rows, s.flow_min), flow_ub=np.full(s.rows, s.flow_max),
         flow_nominal=flows, flow_group="fluid_flow",
-        robot_lo=lo, robot_hi=hi, robot_starts=starts,
+        robot_lo=lo, robot_hi=hi, robot_starts=starts, variance_grouping="gain",
     )
-
-
-def field_model(s: FieldSettings, scenario: FieldScenario) -> SensingModel:
-    return SensingModel(field_spec(s, scenario.name), s, scenario.robots)

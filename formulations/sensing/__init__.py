@@ -1,16 +1,20 @@
-"""Chapter-3 machinery shared by the sensed-process formulations (tanks, field).
+"""The chapter-3 layer every formulation family stands on: a robot-sensed process.
 
-:mod:`.model` builds a controller model, plant and estimator from a process
-description (:class:`ProcessSpec`); :mod:`.settings` holds the numbers they share.
-This package is a library for formulation families, not a formulation plugin itself.
+:mod:`.functions` holds the smooth maths (proximity (3.3), variance model
+(4.12)–(4.20), satisfaction probability and chance barrier (4.29)–(4.31), the stage
+cost terms of (4.35)); :mod:`.model` turns a process description
+(:class:`ProcessSpec`) into the controller's model and OCP; :mod:`.simulation`
+steps the true process and the estimator (3.4); :mod:`.settings` holds the numbers
+every family shares; :mod:`.formulation` the scenario type and the base class a
+family derives from. This package imports no family; it is a library for
+formulation plugins, not a plugin itself.
 """
 
-from formulations.sensing.model import (
-    ProcessSpec,
-    SensingEstimator,
-    SensingModel,
-    SensingPlant,
-)
+from formulations.sensing.formulation import Scenario, SensingFormulation, scenario_table
+from formulations.sensing.model import ProcessSpec, SensingModel, check_settings
 from formulations.sensing.settings import SensingSettings
+from formulations.sensing.simulation import SensingEstimator, SensingPlant
 
-__all__ = ["ProcessSpec", "SensingEstimator", "SensingModel", "SensingPlant", "SensingSettings"]
+__all__ = ["ProcessSpec", "Scenario", "SensingEstimator", "SensingFormulation",
+           "SensingModel", "SensingPlant", "SensingSettings", "check_settings",
+           "scenario_table"]

@@ -1,7 +1,7 @@
-"""A process whose outputs are measured by mobile robots: model, plant and estimator.
+"""A process whose outputs are measured by mobile robots: the controller's model and OCP.
 
-The chapter-3 template (thesis §3, §3.1) for any process, not only canals. A family
-(tanks, field) describes its process in a :class:`ProcessSpec` — output names and
+The chapter-3 template (thesis §3, §3.1) for any process. A family (canal, tanks,
+field) describes its process in a :class:`ProcessSpec` — output names and
 measurement points, mean dynamics ``f_µ``, disturbance variances, input bounds,
 references and limits — and :class:`SensingModel` builds the controller's model::
 
@@ -9,36 +9,28 @@ references and limits — and :class:`SensingModel` builds the controller's mode
     ẋ_µ    = f_µ(x_µ, ρ_a(x_r) ⊙ u_p)                             (3.7), (3.6)
     ẋ_σ²,i = σ²_w,i + B_σ² ssgn(x_σ²,i, v_min) P(x_r, m_i)       (3.8) as (4.12)–(4.15)
 
-with the stage cost shaped like (4.35) — tracking, distance times variance, quartic
-robot effort, process-input effort, and the relaxed barrier (4.31) on the joint
-satisfaction probability (4.29)–(4.30) of ``x_µ,i ≤ x_max,i``. ``ρ_a ≡ 1`` unless
-the robots actuate; with no robot (perfect information) ``P ≡ 1``.
+with the stage cost (4.35) — tracking, distance times variance, quartic robot
+effort, process-input effort, and the relaxed barrier (4.31) on the joint
+satisfaction probability (4.29)–(4.30) of ``x_µ,i ≤ x_max,i``, or the same
+constraint lifted (:func:`~formulations.sensing.functions.lifted_chance_barrier`).
+``ρ_a ≡ 1`` unless the robots actuate; with no robot (perfect information) ``P ≡ 1``.
 
-The plant is Euler–Maruyama on ``f_µ`` plus ``σ_w ⊙ dW``; the estimator predicts
-with ``f_µ`` and pulls toward the measurement by (3.4), integrated exactly over one
-interval with ρ frozen (:mod:`formulations.proximity_sensing`).
-
-State groups follow the canal (``robot_position``, ``level_mean``,
-``level_variance``; inputs ``robot_velocity`` and the spec's flow group), so every
-backend — also the convex-QP relaxation, which tightens ``level_mean`` by
-``level_variance`` — applies unchanged.
+State ``x = (x_r, x_µ, x_σ²)``, input ``u = (u_r, u_p[, s])`` ((4.36)); their groups
+are :data:`ROBOT_POSITION`, :data:`MEAN`, :data:`VARIANCE`, :data:`ROBOT_VELOCITY`, the
+spec's flow group and :data:`CHANCE_LIFT`, so that every backend (also the convex-QP
+relaxation, which tightens the means by the variances) applies to every family.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from formulations.canal import functions as fn
-from formulations.proximity_sensing import (
-    ProximityEstimator,
-    ProximityPlant,
-    as_vector,
-    state_input_groups,
-)
+from formulations.sensing import functions as fn
 from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP, ChanceConstraint
@@ -46,6 +38,12 @@ from mpcbench.problem import MetricSpec
 
 #: mean dynamics ``f_µ(x_µ, applied_flows) -> ẋ_µ`` (CasADi SX in, SX out)
 MeanDynamics = Callable[[ca.SX, ca.SX], ca.SX]
+#: the same on numbers: ``(x_µ, applied_flows) -> ẋ_µ`` (numpy in, numpy out)
+Drift = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+#: state and input groups of the layout (4.36)
+ROBOT_POSITION, MEAN, VARIANCE = "robot_position", "level_mean", "level_variance"
+ROBOT_VELOCITY, CHANCE_LIFT = "robot_velocity", "chance_lift"
 
 
 @dataclass(frozen=True)
@@ -60,7 +58,7 @@ class ProcessSpec:
         Output prefix for names: states ``<kind>_<output>``, variances ``var_<output>``,
         trace columns ``true_<kind>_<output>`` (metrics find them by suffix).
     outputs
-        One name per uncertain process state (tank, cell).
+        One name per uncertain process state (pool, tank, cell).
     points
         Measurement point of each output, shape ``(n_p, d)``; ``d`` is the robots' dimension.
     reference, upper
@@ -75,13 +73,20 @@ class ProcessSpec:
     dynamics
         ``f_µ(x_µ, applied_flows)`` including the disturbance mean.
     flows, flow_lb, flow_ub, flow_nominal, flow_group
-        Names, bounds and nominal value of the process inputs, and their input group.
+        Names, bounds and nominal value of the process inputs (the process-input
+        effort of (4.35) is taken on ``u_p − flow_nominal``), and their input group.
     robot_lo, robot_hi
         Workspace box of each robot, shape ``(d,)``.
     robot_starts
         Start of each robot the family offers, shape ``(n_max, d)``.
     actuation_points
         Where each process input is operated, ``(n_flows, d)``; used only when robots actuate.
+    drift
+        ``dynamics`` on numbers, for plant and estimator; ``None``: ``dynamics``
+        evaluated as a CasADi function.
+    variance_grouping
+        How (4.12) groups its product (:func:`~formulations.sensing.functions.variance_rate`):
+        ``"input"`` as written, ``"gain"`` for the same up to rounding.
     """
 
     name: str
@@ -103,6 +108,8 @@ class ProcessSpec:
     robot_hi: np.ndarray
     robot_starts: np.ndarray
     actuation_points: np.ndarray | None = None
+    drift: Drift | None = None
+    variance_grouping: str = "input"
 
     @property
     def dimension(self) -> int:
@@ -110,16 +117,43 @@ class ProcessSpec:
 
 
 def check_settings(settings: SensingSettings, robots: int) -> None:
-    """The canal's two checks: Euler-stable variance step and a positive potential."""
-    ratio = settings.dt * abs(settings.b_sigma) / np.sqrt(settings.eps)
+    """Euler-stable variance step and a positive potential, or a :class:`FormulationError`.
+
+    At ``v > v_min`` one Euler step of (4.12) lowers ``v − v_min`` by at most
+    ``Δτ |B_σ²| (v − v_min) / √ε``, so ``Δτ |B_σ²| / √ε < 1`` keeps every variance
+    above ``v_min``. The smooth minimum (4.16)–(4.20) of ``n`` robots lies at most
+    ``(n − 1) √α / 2`` below the true one, which must keep ``P`` of (4.15) positive.
+    """
+    s = settings
+    ratio = s.dt * abs(s.b_sigma) / math.sqrt(s.eps)
     if ratio >= 1:
         raise FormulationError(
-            f"variance update (4.12) is unstable for explicit Euler: dt·|b_sigma|/√eps = "
-            f"{ratio:.3g} ≥ 1; use dt < {np.sqrt(settings.eps) / abs(settings.b_sigma):.3g} s "
-            f"or eps > {(settings.dt * settings.b_sigma) ** 2:.3g}"
+            f"variance update (4.12) is unstable for explicit Euler: Δτ·|B_σ²|/√ε = "
+            f"{ratio:.3g} ≥ 1 with Δτ = dt = {s.dt} s and ε = eps = {s.eps}; "
+            f"use dt < {math.sqrt(s.eps) / abs(s.b_sigma):.3g} s or "
+            f"eps > {(s.dt * s.b_sigma) ** 2:.3g}"
         )
-    if robots > 1 and (robots - 1) * np.sqrt(settings.alpha) / 2 >= 0.5:
+    if robots > 1 and (robots - 1) * math.sqrt(s.alpha) / 2 >= 0.5:
         raise FormulationError("alpha too large: the smooth minimum could make P negative")
+
+
+def state_input_groups(n_robot: int, n_out: int, n_in: int, flow_group: str
+                       ) -> tuple[dict[str, tuple[int, ...]], dict[str, tuple[int, ...]]]:
+    """Groups of the layout ``x = (x_r, x_µ, x_σ²)``, ``u = (u_r, u_p)`` ((4.36)).
+
+    ``n_robot`` robot coordinates, ``n_out`` outputs (means and variances), ``n_in``
+    process inputs in the group ``flow_group``.
+    """
+    x_groups = {
+        ROBOT_POSITION: tuple(range(n_robot)),
+        MEAN: tuple(range(n_robot, n_robot + n_out)),
+        VARIANCE: tuple(range(n_robot + n_out, n_robot + 2 * n_out)),
+    }
+    u_groups = {
+        ROBOT_VELOCITY: tuple(range(n_robot)),
+        flow_group: tuple(range(n_robot, n_robot + n_in)),
+    }
+    return x_groups, u_groups
 
 
 class SensingModel:
@@ -135,15 +169,19 @@ class SensingModel:
         Number of mobile sensors (0 = every output measured exactly).
     actuating
         Whether the process inputs act only near a robot, (3.5)–(3.6).
+    lifted
+        The chance constraint in the lifted form: ``s = log Π p_i`` as an extra
+        input with the path inequality ``s ≤ Σ log p_i`` and the barrier on ``s``;
+        otherwise the joint barrier (4.30)–(4.31) in the stage cost.
     """
 
     def __init__(self, spec: ProcessSpec, settings: SensingSettings, robots: int,
-                 actuating: bool = False):
+                 actuating: bool = False, lifted: bool = False):
         check_settings(settings, robots)
         if robots > len(spec.robot_starts):
             raise FormulationError(
                 f"{spec.name}: {robots} robots asked, only {len(spec.robot_starts)} start "
-                "positions are defined"
+                "positions are defined; add robot starts"
             )
         if actuating and (robots == 0 or spec.actuation_points is None):
             raise FormulationError(f"{spec.name}: actuation needs robots and actuation points")
@@ -173,10 +211,13 @@ class SensingModel:
             self.P = ca.SX.ones(self.n_p)
         self.flows_applied = self.rho_a * self.up
         xm_dot = spec.dynamics(self.xm, self.flows_applied)
-        v_dot = spec.disturbance_variance + s.b_sigma * fn.smooth_sign(self.v, s.v_min,
-                                                                       s.eps) * self.P
+        v_dot = fn.variance_rate(spec.disturbance_variance, s.b_sigma, self.v, s.v_min, s.eps,
+                                 self.P, spec.variance_grouping)
+        #: the lifted chance constraint's s = log Π p_i (an input), or None (joint form)
+        self.log_joint = ca.SX.sym("log_joint") if lifted else None
+        lift = [self.log_joint] if lifted else []
         self.x = ca.vertcat(self.xr, self.xm, self.v)
-        self.u = ca.vertcat(self.ur, self.up)
+        self.u = ca.vertcat(self.ur, self.up, *lift)
         self.f = ca.vertcat(self.ur, xm_dot, v_dot)
         self.cost_terms = self._cost(points)
 
@@ -190,13 +231,21 @@ class SensingModel:
         ])
 
     def _cost(self, points: np.ndarray) -> dict[str, ca.SX]:
-        """Stage cost shaped like (4.35), term by term (names as the canal's)."""
+        """Stage cost (4.35), term by term."""
         s, spec = self.settings, self.spec
         w = np.asarray(spec.tracking, dtype=float)
         tracking = 0.5 * s.q_l * ca.sum1(ca.DM(w) * (self.xm - spec.reference) ** 2)
         process_effort = 0.5 * s.r_p * ca.sumsqr(self.up - spec.flow_nominal)
         return fn.stage_cost_terms(tracking, process_effort, self.robots, points, self.xm,
-                                   self.v, self.ur, self.n_r, spec.upper, s)
+                                   self.v, self.ur, self.n_r, spec.upper, s,
+                                   log_joint=self.log_joint)
+
+    def path_inequalities(self) -> ca.SX:
+        """``s − Σ log p_i ≤ 0`` in the lifted form, none in the joint form."""
+        if self.log_joint is None:
+            return ca.SX(0, 1)
+        return fn.lifted_chance_constraint(self.log_joint, self.xm, self.v, self.spec.upper,
+                                           self.settings.variance_floor)
 
     # ------------------------------------------------------------------ OCP
     def names(self) -> tuple[list[str], list[str], dict, dict]:
@@ -209,6 +258,9 @@ class SensingModel:
         u_names = vel + [f"flow_{q}" for q in spec.flows]
         x_groups, u_groups = state_input_groups(self.n_r * self.d, self.n_p, self.n_u,
                                                 spec.flow_group)
+        if self.log_joint is not None:
+            u_names.append("log_joint_probability")
+            u_groups[CHANCE_LIFT] = (len(u_names) - 1,)
         return x_names, u_names, x_groups, u_groups
 
     def ocp(self) -> OCP:
@@ -217,20 +269,23 @@ class SensingModel:
         x_lb = np.concatenate([np.tile(spec.robot_lo, self.n_r), -inf, -inf])
         x_ub = np.concatenate([np.tile(spec.robot_hi, self.n_r), inf, inf])
         speed = np.full(self.n_r * self.d, s.robot_speed)
+        lift = 0 if self.log_joint is None else 1  # s in (-inf, 0]: log of a probability
         x_names, u_names, x_groups, u_groups = self.names()
         return OCP(
             x=self.x, u=self.u, p=ca.SX(0, 1), f=self.f,
-            l=sum(self.cost_terms.values(), ca.SX(0)), l_terminal=ca.SX(0),
+            l=sum(self.cost_terms.values(), ca.SX(0)),
+            l_terminal=ca.SX(0),  # (4.34): no terminal cost
             x_lb=x_lb, x_ub=x_ub,
-            u_lb=np.concatenate([-speed, spec.flow_lb]),
-            u_ub=np.concatenate([speed, spec.flow_ub]),
+            u_lb=np.concatenate([-speed, spec.flow_lb, np.full(lift, -np.inf)]),
+            u_ub=np.concatenate([speed, spec.flow_ub, np.zeros(lift)]),
+            g=self.path_inequalities(),
             horizon=s.N * s.dt, N=s.N,
             state_names=tuple(x_names), input_names=tuple(u_names),
             state_groups=x_groups, input_groups=u_groups,
             cost_terms=self.cost_terms, name=spec.name,
             chance_constraint=ChanceConstraint(
                 upper=tuple(np.asarray(spec.upper, dtype=float)), theta=s.theta,
-                variance_floor=s.variance_floor),
+                mean_group=MEAN, variance_group=VARIANCE, variance_floor=s.variance_floor),
         )
 
     def metrics(self) -> MetricSpec:
@@ -242,57 +297,23 @@ class SensingModel:
 
     # ------------------------------------------------------ numeric helpers
     def numeric(self) -> dict[str, ca.Function]:
-        """Functions of the real robot positions used by plant and estimator."""
+        """Functions of the real robot positions used by plant and estimator.
+
+        ``variance_step(v, x_r, dt)`` is one explicit Euler step of (4.12) over ``dt``,
+        the controller's own discretisation.
+        """
         n = self.n_r * self.d
-        v_next = self.v + self.settings.dt * self.f[n + self.n_p:]
+        dt = ca.SX.sym("dt")
+        v_next = self.v + dt * self.f[n + self.n_p:]
         return {
             "rho_m": ca.Function("rho_m", [self.xr], [self.rho_m]),
             "rho_a": ca.Function("rho_a", [self.xr], [self.rho_a]),
             "mean_rhs": ca.Function("mean_rhs", [self.xm, self.up],
                                     [self.spec.dynamics(self.xm, self.up)]),
-            "variance_step": ca.Function("variance_step", [self.v, self.xr], [v_next]),
+            "variance_step": ca.Function("variance_step", [self.v, self.xr, dt], [v_next]),
         }
 
     def initial_state(self) -> np.ndarray:
         xr0 = np.asarray(self.spec.robot_starts, dtype=float)[: self.n_r].reshape(-1)
         return np.concatenate([xr0, np.asarray(self.spec.initial, dtype=float),
                                np.full(self.n_p, self.settings.variance0)])
-
-
-class SensingPlant(ProximityPlant):
-    """The true process: Euler–Maruyama on ``f_µ`` with ``σ_w dW``; robots clipped to the box.
-
-    ``x_{k+1} = x_k + Δt f_µ(x_k, ρ_a ⊙ u_p) + sqrt(Δt) σ_w ⊙ ξ_k``, ``ξ_k ~ N(0, I)``.
-    """
-
-    def __init__(self, model: SensingModel):
-        self.model = model
-        spec = model.spec
-        num = model.numeric()
-        super().__init__(
-            drift=_mean_drift(num["mean_rhs"]),
-            sigma=np.sqrt(np.asarray(spec.disturbance_variance, dtype=float)),
-            x0=np.asarray(spec.initial, dtype=float),
-            robot0=np.asarray(spec.robot_starts, dtype=float)[: model.n_r].reshape(-1),
-            robot_lo=np.tile(spec.robot_lo, model.n_r),
-            robot_hi=np.tile(spec.robot_hi, model.n_r),
-            rho_a=num["rho_a"], n_inputs=model.n_u,
-            columns=[f"true_{spec.kind}_{o}" for o in spec.outputs])
-
-
-class SensingEstimator(ProximityEstimator):
-    """Means by ``f_µ`` + (3.4), variances by (4.12); yields the controller state."""
-
-    def __init__(self, model: SensingModel):
-        self.model = model
-        num = model.numeric()
-        super().__init__(
-            drift=_mean_drift(num["mean_rhs"]), x0=model.initial_state(),
-            n_robot=model.n_r * model.d, rho_m=num["rho_m"], rho_a=num["rho_a"],
-            variance_step=num["variance_step"], T_obs=model.settings.T_obs,
-            perfect=model.n_r == 0)
-
-
-def _mean_drift(rhs: ca.Function):
-    """The process' compiled mean dynamics ``f_µ`` as a numpy function."""
-    return lambda values, flows: as_vector(rhs(values, flows))

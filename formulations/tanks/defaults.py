@@ -22,6 +22,7 @@ Dynamics (per unit area)::
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from formulations.sensing.settings import SensingSettings
 
@@ -44,6 +45,8 @@ class TanksSettings(SensingSettings):
     disturbance_variance: float = 1e-3  # σ²_w of both tanks, level² per s
     inflow_max: float = 0.05  # inflow bounds [0, inflow_max] (canal's gate capacity)
     duration: float = 300.0  # closed-loop length, s
+
+    FAMILY: ClassVar[str] = "tanks"
 
 
 DEFAULTS = TanksSettings()

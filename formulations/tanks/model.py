@@ -7,31 +7,18 @@ baseline), ``sensing`` (one robot measuring with the accuracy (3.3)) and ``actua
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 import numpy as np
 
-from formulations.sensing.model import ProcessSpec, SensingModel
+from formulations.sensing.formulation import Scenario, scenario_table
+from formulations.sensing.model import ProcessSpec
 from formulations.tanks.defaults import TanksSettings
 
-
-@dataclass(frozen=True)
-class TanksScenario:
-    name: str
-    robots: int
-    actuating: bool
-    description: str
-
-
-SCENARIOS: dict[str, TanksScenario] = {
-    s.name: s
-    for s in (
-        TanksScenario("fixed", 0, False, "fixed sensors: both levels measured exactly"),
-        TanksScenario("sensing", 1, False, "one robot on the line measures the tanks (3.3)"),
-        TanksScenario("actuating", 1, True, "the robot measures and operates the valves (3.6)"),
-    )
-}
+SCENARIOS: dict[str, Scenario] = scenario_table(
+    Scenario("fixed", 0, False, "fixed sensors: both levels measured exactly"),
+    Scenario("sensing", 1, False, "one robot on the line measures the tanks (3.3)"),
+    Scenario("actuating", 1, True, "the robot measures and operates the valves (3.6)"),
+)
 
 TANKS = ("T1", "T2")
 
@@ -61,8 +48,5 @@ def tanks_spec(s: TanksSettings, scenario: str) -> ProcessSpec:
         flow_group="gate_flow",
         robot_lo=np.array([s.robot_min]), robot_hi=np.array([s.robot_max]),
         robot_starts=np.array([[s.robot_start]]), actuation_points=points,
+        variance_grouping="gain",
     )
-
-
-def tanks_model(s: TanksSettings, scenario: TanksScenario) -> SensingModel:
-    return SensingModel(tanks_spec(s, scenario.name), s, scenario.robots, scenario.actuating)

@@ -1,4 +1,9 @@
-"""The smooth building blocks of the canal SMPC, each one thesis equation.
+"""The smooth building blocks of a robot-sensed SMPC, each one thesis equation.
+
+Proximity (3.3)/(3.5), the variance model (4.12)–(4.20) with its smooth sign and
+smooth minimum, the satisfaction probability (4.29), the joint chance barrier
+(4.30)–(4.31) and its lifted form, and the stage-cost terms of (4.35): what every
+family (canal, tanks, field) builds its model from.
 
 Every function takes CasADi SX (or plain floats) and is defined, finite and
 differentiable for *every* real argument, because solvers step anywhere: the
@@ -85,6 +90,23 @@ def potential(robot_d2: Sequence, R: float, alpha: float, r_max: float = 1e3):
     """
     quartics = [saturate(d2 / R**2, r_max) ** 2 for d2 in robot_d2]
     return 1.0 / (1.0 + smooth_min(quartics, alpha))
+
+
+def variance_rate(disturbance_variance, b_sigma: float, variance, v_min: float, eps: float,
+                  potential, grouping: str = "input"):
+    """Variance dynamics ``ẋ_σ² = σ²_w + B_σ² u_σ²``, (4.12), with ``B_σ² = b_sigma I``.
+
+    The input is ``u_σ²,i = ssgn(x_σ²,i, v_min) P(x_r, m_i)``, (4.13)–(4.14), with
+    ``potential`` the ``P`` of (4.15) per output. ``grouping`` only orders the
+    product: ``"input"`` forms ``b_sigma · (ssgn · P)`` as (4.12)–(4.13) are written,
+    ``"gain"`` forms ``(b_sigma · ssgn) · P``; the two agree up to rounding.
+    """
+    ssgn = smooth_sign(variance, v_min, eps)
+    if grouping == "input":
+        return disturbance_variance + b_sigma * (ssgn * potential)
+    if grouping == "gain":
+        return disturbance_variance + b_sigma * ssgn * potential
+    raise ValueError(f"variance_rate: grouping must be 'input' or 'gain', got {grouping!r}")
 
 
 def smooth_max(a, b, delta: float):

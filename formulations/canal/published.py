@@ -1,10 +1,13 @@
-"""The thesis' published numbers (Tables 5.1 and 5.2), to print beside ours.
+"""The thesis' published numbers (Tables 5.1 and 5.2), which reports print beside a study's.
 
 Rows: scenario name as used by the canal formulation; columns: pools 1..7. Values
-as printed in the thesis (mean over 50 runs of 2000 s, C/GMRES).
+as printed in the thesis (mean over 50 runs of 2000 s, C/GMRES). The canal offers
+them through :meth:`~formulations.canal.CanalFormulation.reference_tables`.
 """
 
 from __future__ import annotations
+
+from mpcbench.problem import ReferenceTable
 
 TABLE_5_1 = {
     "violation_pct": {
@@ -38,5 +41,20 @@ TABLE_5_2 = {
     },
 }
 
-#: network preset -> published table
-PUBLISHED = {"1d": ("Table 5.1", TABLE_5_1), "2d": ("Table 5.2", TABLE_5_2)}
+#: what the thesis' violation column measures, as far as its numbers tell
+VIOLATION_NOTE = ("the thesis' \"Mean constraint violations [%]\" is evidently the mean "
+                  "predicted violation probability, a continuous quantity (entries such as "
+                  "2e-12 % lie far below one sample in 50 × 2000)")
+
+
+def _tables(label: str, table: dict[str, dict[str, list[float]]]) -> dict[str, ReferenceTable]:
+    title = f"Thesis {label} (C/GMRES, 50 runs)"
+    notes = {"violation_pct": VIOLATION_NOTE}
+    return {metric: ReferenceTable(title=title, source="thesis (C/GMRES)", rows=rows,
+                                   note=notes.get(metric, ""))
+            for metric, rows in table.items()}
+
+
+#: network preset -> metric -> published table
+PUBLISHED: dict[str, dict[str, ReferenceTable]] = {
+    "1d": _tables("Table 5.1", TABLE_5_1), "2d": _tables("Table 5.2", TABLE_5_2)}
