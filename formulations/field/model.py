@@ -100,5 +100,6 @@ def field_spec(s: FieldSettings, scenario: str) -> ProcessSpec:
         flows=tuple(f"row{r + 1}" for r in range(s.rows)),
         flow_lb=np.full(s.rows, s.flow_min), flow_ub=np.full(s.rows, s.flow_max),
         flow_nominal=flows, flow_group="fluid_flow",
-        robot_lo=lo, robot_hi=hi, robot_starts=starts, variance_grouping="gain",
+        robot_lo=lo, robot_hi=hi, robot_starts=starts,
+        variance_grouping="gain",  # (B_σ² ssgn) P: this family's traces as they were
     )

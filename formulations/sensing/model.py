@@ -86,7 +86,8 @@ class ProcessSpec:
         evaluated as a CasADi function.
     variance_grouping
         How (4.12) groups its product (:func:`~formulations.sensing.functions.variance_rate`):
-        ``"input"`` as written, ``"gain"`` for the same up to rounding.
+        ``"input"`` as written, ``"gain"`` for the same up to rounding. A closed loop
+        amplifies rounding, so a family keeps the grouping its results were made with.
     """
 
     name: str

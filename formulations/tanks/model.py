@@ -48,5 +48,5 @@ def tanks_spec(s: TanksSettings, scenario: str) -> ProcessSpec:
         flow_group="gate_flow",
         robot_lo=np.array([s.robot_min]), robot_hi=np.array([s.robot_max]),
         robot_starts=np.array([[s.robot_start]]), actuation_points=points,
-        variance_grouping="gain",
+        variance_grouping="gain",  # (B_σ² ssgn) P: this family's traces as they were
     )
