@@ -6,17 +6,20 @@ The public API for writing plugins and scripts:
   ``scenarios()``, ``networks()``, ``description``, ``fingerprint()``,
   ``reference_tables()``), registered under the entry-point
   group ``mpcbench.formulations``;
-* a **solver backend** is a class ``Backend(variant)`` with ``name``,
-  ``setup(transcription, options)``, ``solve(x0, p, guess) -> Solution`` and
-  ``reset()`` (class attributes ``family``, ``variants``, ``description``,
-  classmethod ``available_variants()``; ``listed = False`` keeps it out of
-  ``mpcbench list``), registered under ``mpcbench.solvers``.
+* a **solver backend** subclasses :class:`Backend` (options as a
+  :class:`BackendOptions` model, :class:`Capabilities` as data, ``prepare`` and
+  ``solve_from``; see :mod:`mpcbench.backend`) — or is any class ``Backend(variant)``
+  with ``name``, ``setup(transcription, options)``, ``solve(x0, p, guess) ->
+  Solution`` and ``reset()`` — registered under ``mpcbench.solvers`` (or in-process
+  with :func:`register`). :func:`pairing_refusal` says why a backend cannot take a
+  problem, before anything is set up.
 
 See the README section "Adding a plugin" for complete, tested examples.
 """
 
 from __future__ import annotations
 
+from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import (
     ConfigError,
@@ -24,12 +27,14 @@ from mpcbench.errors import (
     MpcbenchError,
     SolverUnavailableError,
     UnknownPluginError,
+    UnknownVariantError,
 )
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
+from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
 from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTable
-from mpcbench.registry import formulation, solver
+from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
 
@@ -37,6 +42,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "OCP",
+    "Backend",
+    "BackendOptions",
+    "Capabilities",
     "ChanceConstraint",
     "ConfigError",
     "Estimator",
@@ -47,14 +55,22 @@ __all__ = [
     "Plant",
     "Problem",
     "ReferenceTable",
+    "SolveClock",
     "Solution",
     "Solver",
     "SolverUnavailableError",
     "Status",
+    "TimeLimit",
+    "Tolerance",
     "Transcription",
     "UnknownPluginError",
+    "UnknownVariantError",
+    "Verbose",
+    "WarmStart",
     "formulation",
+    "pairing_refusal",
     "plan_quality",
+    "register",
     "run_closed_loop",
     "run_metrics",
     "solver",
