@@ -196,10 +196,9 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
 def pin_to_cpu(cpu: int | None = None) -> int | None:
     """Run this process on one CPU only; returns it (``None`` where unsupported).
 
-    On a virtual machine the CPUs need not be equally fast: on the 2-CPU machine
-    these benchmarks were written on, one CPU ran the same SQP-RTI closed loop
-    25–45 % slower than the other, one source of the process-to-process "modes"
-    seen in timings. Pinning puts all configurations of one benchmark run on the
+    On a virtual machine the CPUs need not be equally fast (``docs/benchmarks.md``
+    gives a measured case), one source of process-to-process "modes" in
+    timings. Pinning puts all configurations of one benchmark run on the
     same CPU, so their ratios compare like with like (other noise remains).
     ``cpu`` defaults to the highest-numbered CPU this process may use.
     """

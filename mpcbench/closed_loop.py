@@ -1,6 +1,6 @@
 """The closed loop: solve, apply the first input to the noisy plant, estimate, repeat.
 
-Per step ``k`` (see ``ARCHITECTURE.md``, data flow)::
+Per step ``k`` (see ``docs/architecture.md``, data flow)::
 
     guess = previous plan shifted one interval
     sol   = solver.solve(x̂_k, p, guess)          # timed

@@ -18,12 +18,9 @@ Flags. By default ``-O2 -fPIC -shared`` (:data:`PORTABLE_FLAGS`). A caller whose
 code is dominated by long vector loops asks for :data:`VECTOR_FLAGS` (``-O3
 -march=native``, and hidden visibility for everything but CasADi's exported entry
 points, so that calls to its small helpers such as ``casadi_sq`` are direct and
-inlined rather than made through the PLT): the C/GMRES update does, where on the
-canal (1D ``1S``, N = 30) 810-dimensional GMRES with k = 10 took 52 µs instead of
-109 µs, and hidden visibility made ``F`` and the update about 11 % faster again. The NLP functions
-of the other backends are compiled at ``-O2``: ``-O3 -march=native`` made the
-default test run from an empty cache about a third slower (its time is mostly
-compilation), and no speed-up of those backends has been measured. A compiler that
+inlined rather than made through the PLT): the C/GMRES update does. The NLP
+functions of the other backends are compiled at ``-O2`` (what each choice
+bought is measured in ``docs/benchmarks.md``). A compiler that
 rejects ``-march=native`` is retried with the portable flags. A ``-march=native``
 library runs only on CPUs like this one, so the cache key then includes the CPU's
 model and feature flags.

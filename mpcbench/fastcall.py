@@ -1,9 +1,9 @@
 """Calling compiled CasADi functions from NumPy without per-call conversion.
 
 CasADi's ordinary call converts every argument and result to ``DM``; for the
-small, frequent calls of an SQP step or a C/GMRES update that conversion costs
-as much as the evaluation itself (a C/GMRES update on 1D ``1SA``: 0.75 ms through
-the ordinary call, 0.33 ms through the buffers). :class:`FastCall` binds NumPy
+small, frequent calls of an SQP step or a C/GMRES update that conversion can cost
+as much as the evaluation itself (measured in ``docs/benchmarks.md``).
+:class:`FastCall` binds NumPy
 buffers once through ``Function.buffer()`` (zero-copy). Results are the
 *nonzeros* of each output in CasADi's compressed-column order, which is SciPy's
 CSC order, so sparse matrices are rebuilt on fixed patterns without index work;

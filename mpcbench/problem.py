@@ -1,6 +1,6 @@
 """What a formulation builds: the :class:`Problem` a closed loop runs.
 
-See ``ARCHITECTURE.md``, contract *Formulation*: ``build(scenario) -> Problem``.
+See ``docs/architecture.md``, contract *Formulation*: ``build(scenario) -> Problem``.
 """
 
 from __future__ import annotations

@@ -80,7 +80,7 @@ class Solution:
 
 @runtime_checkable
 class Solver(Protocol):
-    """A solver backend (see ``ARCHITECTURE.md``, contract *Solver*).
+    """A solver backend (see ``docs/architecture.md``, contract *Solver*).
 
     A backend never raises for a numerical failure: it returns a failed status.
     """

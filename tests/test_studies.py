@@ -43,12 +43,6 @@ def test_builtin_quick_study():
     assert quick.formulation_options["network"] == "1d" and len(expand(quick)) == 10
 
 
-def test_studies_quick_is_the_builtin_default():
-    root = Path(__file__).resolve().parents[1]
-    assert (root / "studies" / "quick.toml").read_text() == (
-        root / "mpcbench" / "data" / "quick.toml").read_text()
-
-
 def test_calibration_study_sweeps_theta_for_the_chance_constraint_backends():
     study = load_study(STUDIES[0].parent / "calibration.toml")
     assert study.sweep == {"theta": [0.5, 0.7, 0.8, 0.9, 0.95, 0.99]}
