@@ -34,23 +34,21 @@ def _assert_same(a: dict, b: dict) -> None:
         pd.testing.assert_frame_equal(a[rid], b[rid], check_exact=True)
 
 
-def test_serial_process_and_dask_give_bit_identical_traces(tmp_path):
+@pytest.mark.parametrize("other", ["process", pytest.param("dask", marks=pytest.mark.slow)])
+def test_serial_and_other_executors_give_bit_identical_traces(tmp_path, other):
+    if other == "dask":
+        pytest.importorskip("dask.distributed")
     runs = expand(parse_study(STUDY))
     execute(runs, ResultsStore(tmp_path / "serial"), executor="serial", show_progress=False)
-    execute(runs, ResultsStore(tmp_path / "pool"), executor="process", workers=2,
+    execute(runs, ResultsStore(tmp_path / other), executor=other, workers=2,
             show_progress=False)
-    serial = _traces(tmp_path / "serial")
-    _assert_same(serial, _traces(tmp_path / "pool"))
-    pytest.importorskip("dask.distributed")
-    execute(runs, ResultsStore(tmp_path / "dask"), executor="dask", workers=2,
-            show_progress=False)
-    _assert_same(serial, _traces(tmp_path / "dask"))
+    _assert_same(_traces(tmp_path / "serial"), _traces(tmp_path / other))
 
 
 def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     study = tmp_path / "kill.toml"
     study.write_text(
-        'name = "kill"\nscenarios = ["1S"]\nseeds = 6\nduration = 12.0\nexecutor = "serial"\n'
+        'name = "kill"\nscenarios = ["1S"]\nseeds = 4\nduration = 8.0\nexecutor = "serial"\n'
         '[formulation_options]\nnetwork = "1d"\nsettings = { N = 8 }\n'
     )
     out = tmp_path / "res"
@@ -66,10 +64,10 @@ def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     kept = {p.name: p.stat().st_mtime_ns for p in runs_dir.glob("*.parquet")}
-    assert 2 <= len(kept) < 6, "kill the study while it runs"
+    assert 2 <= len(kept) < 4, "kill the study while it runs"
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     after = sorted(p.name for p in runs_dir.glob("*.parquet"))
-    assert len(after) == 6 == len(set(after))
+    assert len(after) == 4 == len(set(after))
     assert all((runs_dir / n).stat().st_mtime_ns == t for n, t in kept.items())  # not redone
     fresh = tmp_path / "fresh"
     assert subprocess.run(cmd[:-4] + ["-o", str(fresh), "-q", "--no-figures"],

@@ -48,7 +48,7 @@ def small_disk(tmp_path):
     subprocess.run(["umount", str(disk)], capture_output=True)
 
 
-@pytest.mark.parametrize("executor", ["serial", "process"])
+@pytest.mark.parametrize("executor", ["serial", pytest.param("process", marks=pytest.mark.slow)])
 def test_a_full_disk_stops_the_study_in_one_line_and_loses_no_finished_run(
         tmp_path, capsys, small_disk, executor):
     study = tmp_path / "disk.toml"

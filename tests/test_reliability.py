@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.solution import Status
@@ -72,6 +73,7 @@ def test_infeasible_bounds_are_a_failed_status_with_fallback(small_1s):
     assert set(trace["status"]) <= {s.value for s in Status if not s.ok}
 
 
+@pytest.mark.slow  # the default run has Ctrl-C in tests/test_interruptions.py
 def test_sigint_stops_cleanly_and_a_resumed_study_completes(tmp_path):
     study = tmp_path / "int.toml"
     study.write_text(
@@ -94,6 +96,7 @@ def test_sigint_stops_cleanly_and_a_resumed_study_completes(tmp_path):
     assert len(list((out / "runs").glob("*.parquet"))) == 5
 
 
+@pytest.mark.slow  # the default run has every executor's hang in tests/test_time_limits.py
 def test_a_hung_run_is_killed_and_the_study_goes_on(tmp_path, monkeypatch):
     import json
 

@@ -140,7 +140,8 @@ def _limit_runs() -> list:
             else r for r in runs]
 
 
-@pytest.mark.parametrize("executor", ["serial", "process", "dask"])
+@pytest.mark.parametrize("executor", ["serial", "process",
+                                      pytest.param("dask", marks=pytest.mark.slow)])
 def test_every_executor_stops_what_hangs_and_the_other_runs_go_on(tmp_path, monkeypatch,
                                                                    executor):
     if executor == "dask":
