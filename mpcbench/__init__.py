@@ -3,7 +3,8 @@
 The public API for writing plugins and scripts:
 
 * a **formulation** is a class with ``build(scenario) -> Problem`` (and optionally
-  ``scenarios()``, ``networks()``, ``description``), registered under the entry-point
+  ``scenarios()``, ``networks()``, ``description``, ``fingerprint()``,
+  ``reference_tables()``), registered under the entry-point
   group ``mpcbench.formulations``;
 * a **solver backend** subclasses :class:`Backend` (options as a
   :class:`BackendOptions` model, :class:`Capabilities` as data, ``prepare`` and
@@ -18,7 +19,7 @@ See the README section "Adding a plugin" for complete, tested examples.
 
 from __future__ import annotations
 
-from mpcbench.backend import Backend, Capabilities, SolveClock, pairing_refusal
+from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import (
     ConfigError,
@@ -32,8 +33,8 @@ from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
-from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
-from mpcbench.registry import formulation, register, solver
+from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTable
+from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
 
@@ -53,6 +54,7 @@ __all__ = [
     "PlanQuality",
     "Plant",
     "Problem",
+    "ReferenceTable",
     "SolveClock",
     "Solution",
     "Solver",

@@ -112,7 +112,8 @@ def check_variant(cls: type, variant: str | None) -> str:
         return variants[0]
     if variant not in variants + tuple(getattr(cls, "hidden_variants", ())):
         raise UnknownVariantError(
-            f"unknown variant {variant!r} of solver {cls.family!r}; choose from "
+            f"unknown solver '{cls.family}:{variant}'; choose a variant of "
+            f"{cls.family!r}: "
             + ", ".join(f"{cls.family}:{v}" for v in variants))
     return variant
 
@@ -240,16 +241,3 @@ class Backend:
                    clock: SolveClock) -> Solution:
         """One solve from a finite initial state of the right size (the backend's own part)."""
         raise NotImplementedError
-
-
-def pairing_refusal(solver: str, ocp: OCP, formulation: str, scenario: str) -> str | None:
-    """One line naming both if backend ``solver`` cannot take the scenario's OCP; else ``None``.
-
-    Reads the backend's declared :class:`Capabilities` only: nothing is set up or
-    compiled, so a study can refuse an impossible pairing before any work starts.
-    """
-    from mpcbench import registry
-
-    cls = registry.solver_class(registry.split_solver_name(solver)[0])
-    return refusal(capabilities_of(cls), ocp, solver,
-                   f"formulation {formulation!r} scenario {scenario!r}")
