@@ -25,12 +25,19 @@ def csc_pattern(sps: ca.Sparsity) -> tuple[np.ndarray, np.ndarray, tuple[int, in
 
 @dataclass
 class Linearization:
-    """The NLP at one point: values, gradient and Jacobian (nonzeros, fixed pattern)."""
+    """The NLP at one point: values, gradient and Jacobian (nonzeros, fixed pattern).
+
+    From the compiled preparation (:mod:`solvers.sqp.compiled`) also the Hessian
+    nonzeros and, with block convexification, the QP Hessian ``Px``; both are views
+    of buffers that the next preparation overwrites.
+    """
 
     f: float
     g: np.ndarray
     grad_f: np.ndarray
     jac_nz: np.ndarray
+    hess_nz: np.ndarray | None = None
+    Px: np.ndarray | None = None
 
 
 class NlpEvaluator:

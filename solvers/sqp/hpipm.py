@@ -169,6 +169,28 @@ class HpipmBackend:
         self._empty = np.zeros(0)
         #: return HPIPM's last iterate at its iteration limit as INACCURATE (full SQP)
         self.accept_max_iter = False
+        self._bound: Any = None
+
+    def bind(self, prep: Any, n_feedback: int) -> None:
+        """Let the compiled preparation write ``H``, ``A`` and the row bounds in HPIPM's
+        stage order (module docstring).
+
+        Needs the convexified ``Px`` of the preparation (block convexification);
+        only the initial-value rows (the first ``n_feedback`` of the transcription)
+        are then copied from the QP data at a solve.
+        """
+        if prep.Px is None:
+            return
+        o = self.order
+        self._h_b, self._a_b = np.zeros(self._h_src.size), np.zeros(self._a_src.size)
+        self._lg_b, self._ug_b = np.zeros(o.size), np.zeros(o.size)
+        prep.gather(prep.Px, self._h_b, src=self._h_src)
+        prep.gather(prep.jac_nz, self._a_b, src=self._a_src)
+        prep.gather(prep.lg, self._lg_b, src=o)
+        prep.gather(prep.ug, self._ug_b, src=o)
+        self._fb_pos = np.flatnonzero(o < n_feedback)
+        self._fb_rows = o[self._fb_pos]
+        self._bound = prep
 
     def reset(self) -> None:
         """Nothing to forget: HPIPM starts every QP from its default point."""
@@ -177,11 +199,15 @@ class HpipmBackend:
               lam_w0: np.ndarray | None) -> QpResult:
         s, o = self.s, self.order
         t0 = time.perf_counter()
-        h = qp.Px[self._h_src]
-        a = qp.Ax[self._a_src]
+        if self._bound is not None and qp.lg is self._bound.lg and qp.Px is self._bound.Px:
+            h, a, lg, ug = self._h_b, self._a_b, self._lg_b, self._ug_b
+            lg[self._fb_pos] = qp.lg[self._fb_rows]
+            ug[self._fb_pos] = qp.ug[self._fb_rows]
+        else:
+            h, a, lg, ug = qp.Px[self._h_src], qp.Ax[self._a_src], qp.lg[o], qp.ug[o]
         t1 = time.perf_counter()
         try:
-            x, _, lam_a, lam_x = self._call(h, qp.q, a, qp.lg[o], qp.ug[o], qp.lb, qp.ub,
+            x, _, lam_a, lam_x = self._call(h, qp.q, a, lg, ug, qp.lb, qp.ub,
                                             self._zeros_n, self._zeros_n, self._zeros_m,
                                             self._empty, self._empty)
             stats = self._call.stats()

@@ -119,6 +119,11 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     """For ``osqp`` and ``clarabel``: set the QP solver up once on the fixed
     sparsity pattern and update its data in place; ``False`` goes through
     ``qpsolvers.solve_problem`` on every QP."""
+    compiled_preparation: bool = True
+    """Linearisation, Lagrangian Hessian, its block convexification (``clip`` /
+    ``mirror``) and the QP data in one compiled C call writing into the QP
+    solver's buffers (:mod:`solvers.sqp.compiled`); ``False`` (or no C compiler):
+    separate compiled functions and NumPy."""
     accept_inexact_qp: bool = True
     """Full SQP with the OSQP fast path: OSQP's last iterate at its iteration
     limit is used as an inexact step (QP status ``inaccurate``), which the merit

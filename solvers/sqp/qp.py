@@ -267,6 +267,7 @@ class OsqpFastBackend:
         self._Ax = np.ones(lab.size)
         self._solver = None
         self._prepared = False
+        self._bound: Any = None  # the compiled preparation writing A, l, u (bind)
         #: return OSQP's last iterate at its iteration limit as INACCURATE (full SQP)
         self.accept_max_iter = False
         self._status_map = {
@@ -281,6 +282,24 @@ class OsqpFastBackend:
         self._Ax[self._A_from_J] = Ax_J[self._J_pos]
         return self._Ax
 
+    def bind(self, prep: Any, n_feedback: int) -> None:
+        """Let the compiled preparation write ``A``'s nonzeros and ``l, u`` (rows ``[g; w]``).
+
+        Only the first ``n_feedback`` rows (the initial-value rows) are then copied
+        from the QP data at a solve.
+        """
+        s = self.s
+        self._Ax_b = self._Ax.copy()
+        self._l, self._u = np.zeros(s.m + s.n), np.zeros(s.m + s.n)
+        prep.gather(prep.jac_nz, self._Ax_b, src=self._J_pos, dst=self._A_from_J)
+        for out, src_g, src_w in ((self._l, prep.lg, prep.lb), (self._u, prep.ug, prep.ub)):
+            prep.gather(src_g, out, dst=np.arange(s.m))
+            prep.gather(src_w, out, dst=s.m + np.arange(s.n))
+        self._bound, self._nf = prep, n_feedback
+
+    def _from_prep(self, qp: QpData) -> bool:
+        return self._bound is not None and qp.lg is self._bound.lg
+
     def prepare(self, qp: QpData) -> float:
         """Load ``P``, ``A`` and ``q`` (OSQP refactorises here); returns the time taken.
 
@@ -291,7 +310,8 @@ class OsqpFastBackend:
         self._prepared = False
         if self._solver is not None:
             try:
-                self._solver.update(q=qp.q, Px=qp.Px, Ax=self._A(qp.Ax))
+                Ax = self._Ax_b if self._from_prep(qp) else self._A(qp.Ax)
+                self._solver.update(q=qp.q, Px=qp.Px, Ax=Ax)
                 self._prepared = True
             except Exception:  # noqa: BLE001 - retried (and reported) by solve
                 self._solver = None
@@ -307,9 +327,15 @@ class OsqpFastBackend:
         s = self.s
         t0 = time.perf_counter()
         prepared, self._prepared = self._prepared, False
-        Ax = self._A(qp.Ax)
-        lo = np.concatenate([qp.lg, qp.lb])
-        up = np.concatenate([qp.ug, qp.ub])
+        if self._from_prep(qp):  # only the initial-value rows can have changed since
+            nf = self._nf
+            Ax, lo, up = self._Ax_b, self._l, self._u
+            lo[:nf] = qp.lg[:nf]
+            up[:nf] = qp.ug[:nf]
+        else:
+            Ax = self._A(qp.Ax)
+            lo = np.concatenate([qp.lg, qp.lb])
+            up = np.concatenate([qp.ug, qp.ub])
         try:
             if self._solver is None:
                 P = s.P_upper(qp.Px)
@@ -395,6 +421,29 @@ class ClarabelFastBackend:
             n_gu + n_gl + self.w_up.size + self.w_lo.size)]
         self.n_rows = A_lab.shape[0]
         self._solver = None
+        self._bound: Any = None
+
+    def bind(self, prep: Any, n_feedback: int) -> None:
+        """Let the compiled preparation write ``A``'s nonzeros and ``b`` in this row order.
+
+        Only the entries of ``b`` of the first ``n_feedback`` constraint rows (the
+        initial-value rows, equalities) are then copied from the QP data at a solve.
+        """
+        self._Ax_b = self._Ax.copy()
+        self._b_buf = np.zeros(self.n_rows)
+        prep.gather(prep.jac_nz, self._Ax_b, src=self._J_pos, dst=self._J_slots,
+                    scale=self._J_sign)
+        at = 0
+        for source, idx, sign in ((prep.lg, np.flatnonzero(self.eq), 1.0),
+                                  (prep.ug, np.flatnonzero(self.g_up), 1.0),
+                                  (prep.lg, np.flatnonzero(self.g_lo), -1.0),
+                                  (prep.ub, self.w_up, 1.0), (prep.lb, self.w_lo, -1.0)):
+            prep.gather(source, self._b_buf, src=idx, dst=at + np.arange(idx.size), alpha=sign)
+            at += idx.size
+        eq_rows = np.flatnonzero(self.eq)
+        self._fb_pos = np.flatnonzero(eq_rows < n_feedback)
+        self._fb_rows = eq_rows[self._fb_pos]
+        self._bound = prep
 
     def _A(self, Ax_J: np.ndarray) -> np.ndarray:
         self._Ax[self._J_slots] = self._J_sign * Ax_J[self._J_pos]
@@ -413,7 +462,11 @@ class ClarabelFastBackend:
               lam_w0: np.ndarray | None) -> QpResult:
         s = self.s
         t0 = time.perf_counter()
-        Ax, b = self._A(qp.Ax), self._b(qp)
+        if self._bound is not None and qp.lg is self._bound.lg:
+            Ax, b = self._Ax_b, self._b_buf
+            b[self._fb_pos] = qp.lg[self._fb_rows]
+        else:
+            Ax, b = self._A(qp.Ax), self._b(qp)
         try:
             if self._solver is None:
                 st = self._cl.DefaultSettings()
@@ -426,9 +479,9 @@ class ClarabelFastBackend:
                 A = sp.csc_matrix((Ax.copy(), self._A_indices, self._A_indptr),
                                   shape=(self.n_rows, s.n))
                 self._solver = self._cl.DefaultSolver(s.P_upper(qp.Px.copy()), qp.q.copy(), A,
-                                                      b, self.cones, st)
+                                                      b.copy(), self.cones, st)
             else:
-                self._solver.update(P=qp.Px.copy(), q=qp.q.copy(), A=Ax.copy(), b=b)
+                self._solver.update(P=qp.Px.copy(), q=qp.q.copy(), A=Ax.copy(), b=b.copy())
             t1 = time.perf_counter()
             res = self._solver.solve()
         except ConfigError:
@@ -487,6 +540,11 @@ class FallbackQpBackend:
 
     def prepare(self, qp: QpData) -> float:
         return self.primary.prepare(qp) if hasattr(self.primary, "prepare") else 0.0
+
+    def bind(self, prep: Any, n_feedback: int) -> None:
+        """The compiled preparation writes into the first backend's buffers (if it can)."""
+        if hasattr(self.primary, "bind"):
+            self.primary.bind(prep, n_feedback)
 
     def reset(self) -> None:
         self.primary.reset()

@@ -184,7 +184,7 @@ class SqpSolver(Backend):
 
     def _sqp(self, w: np.ndarray, lam_g: np.ndarray, lam_w: np.ndarray, par: np.ndarray,
              clock: SolveClock) -> Solution:
-        o, nlp, ev = self.opts, self.nlp, self.ev
+        o, nlp = self.opts, self.nlp
         timers = dict.fromkeys(TIMERS, 0.0)
         qp_iters, nu, it, kkt, active_set_steps = 0, 0.0, 0, None, 0
         status, cost = Status.MAX_ITER, float("nan")
@@ -194,7 +194,7 @@ class SqpSolver(Backend):
         while True:
             ta = time.perf_counter()
             try:
-                lin = ev.linearize(w, par)
+                lin = self.step.linearize(w, par, lam_g)
                 kkt = self.kkt(w, lin, lam_g, lam_w)
             except RuntimeError:  # evaluation error inside CasADi
                 status = Status.NUMERICAL_ERROR
@@ -272,7 +272,7 @@ class SqpRtiSolver(SqpSolver):
         ta = time.perf_counter()
         par = nlp.param_vector(w[: nlp.nx], p)
         try:
-            lin = ev.linearize(w, par)
+            lin = self.step.linearize(w, par, lam_g)
         except RuntimeError:
             return self._solution(w, lam_g, lam_w, Status.NUMERICAL_ERROR, 0, clock, timers,
                                   {})
@@ -287,8 +287,9 @@ class SqpRtiSolver(SqpSolver):
         timers["t_qp_solve"] = t_load
         # ---- feedback: the measured state enters the initial-value rows only
         delta0 = x0 - w[: nlp.nx]
-        qp.lg = qp.lg.copy()
-        qp.ug = qp.ug.copy()
+        if self.step.prep is None:  # else buffers of this preparation, rewritten by the next
+            qp.lg = qp.lg.copy()
+            qp.ug = qp.ug.copy()
         qp.lg[: nlp.nx] += delta0
         qp.ug[: nlp.nx] += delta0
         res = self.step.solve_qp(qp, None, lam_g, lam_w)

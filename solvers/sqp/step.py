@@ -24,6 +24,7 @@ from mpcbench.errors import ConfigError
 from mpcbench.kkt import KktResidual
 from mpcbench.transcription import Transcription
 from solvers.sqp.active_set import RiccatiActiveSet
+from solvers.sqp.compiled import CompiledPreparation, compiled_preparation
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
 from solvers.sqp.hpipm import HpipmBackend, hpipm_available
@@ -82,6 +83,13 @@ class QpStep:
         if self.riccati is not None and opts.active_set_step and family == "sqp":
             self.active_set = RiccatiActiveSet(self.riccati, nlp.lbw, nlp.ubw, n_path)
         self.qp_backend = self._backend(solver)
+        #: the preparation in one compiled call (``None``: NumPy path)
+        self.prep: CompiledPreparation | None = None
+        if opts.compiled_preparation:
+            self.prep = compiled_preparation(
+                nlp, self.conv if isinstance(self.conv, BlockConvexifier) else None)
+        if self.prep is not None and hasattr(self.qp_backend, "bind"):
+            self.qp_backend.bind(self.prep, nlp.nx)
         if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
             self.qp_backend.accept_max_iter = (family == "sqp" and opts.accept_inexact_qp
                                                and opts.globalization == "merit")
@@ -140,6 +148,16 @@ class QpStep:
         dbar = np.where(up[idx], nlp.ubw[idx], nlp.lbw[idx]) - w[idx]
         return idx, dbar
 
+    def linearize(self, w: np.ndarray, par: np.ndarray, lam_g: np.ndarray) -> Linearization:
+        """``f, g, ∇f, J_g`` at ``w``; with the compiled preparation in the same call
+        also the Hessian (:meth:`hessian`), its convexification and the QP data."""
+        prep = self.prep
+        if prep is None:
+            return self.ev.linearize(w, par)
+        prep(w, par, lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g))
+        return Linearization(f=float(prep.f_buf[0]), g=prep.g.copy(), grad_f=prep.grad_f.copy(),
+                             jac_nz=prep.jac_nz.copy(), hess_nz=prep.hess_nz, Px=prep.Px)
+
     def hessian(self, w: np.ndarray, par: np.ndarray, lam_g: np.ndarray) -> np.ndarray:
         """The Lagrangian Hessian (``exact``) or the objective's (``gauss-newton``), nonzeros."""
         lam = lam_g if self.opts.hessian == "exact" else np.zeros_like(lam_g)
@@ -151,7 +169,7 @@ class QpStep:
         """The convexified QP at ``w`` (``delta``: eigenvalue floor, default ``regularization``)."""
         nlp, o = self.nlp, self.opts
         if hess is None:
-            hess = self.hessian(w, par, lam_g)
+            hess = lin.hess_nz if lin.hess_nz is not None else self.hessian(w, par, lam_g)
         q = lin.grad_f
         self._act = None
         if self.riccati is not None:
@@ -163,8 +181,14 @@ class QpStep:
             Px, dq = self.riccati.transform(hess, lin.jac_nz, -lin.g[self.riccati.dyn_rows],
                                             delta, act, dbar, o.active_curvature)
             q = q + dq
+        elif lin.Px is not None:  # convexified in the compiled preparation
+            Px = lin.Px
         else:
             Px = self.conv.convexify(hess)
+        prep = self.prep
+        if prep is not None and lin.hess_nz is prep.hess_nz:  # bounds computed there too
+            return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=prep.lg, ug=prep.ug, lb=prep.lb,
+                          ub=prep.ub)
         return QpData(Px=Px, q=q, Ax=lin.jac_nz, lg=nlp.lbg - lin.g,
                       ug=nlp.ubg - lin.g, lb=nlp.lbw - w, ub=nlp.ubw - w)
 
@@ -219,7 +243,7 @@ class QpStep:
         """
         tb = time.perf_counter()
         delta = self.delta(kkt, iteration)
-        hess = self.hessian(w, par, lam_g)
+        hess = lin.hess_nz if lin.hess_nz is not None else self.hessian(w, par, lam_g)
         res = self.active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
         if res is None:
             qp = self.build(w, par, lin, lam_g, delta, lam_w, hess)
