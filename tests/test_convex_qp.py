@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import casadi as ca
 import cvxpy as cp
@@ -111,9 +112,10 @@ def test_linearisation_matches_finite_differences(variant, problem, nlp):
     B_fd = np.column_stack([
         (np.asarray(step(X[k], U[k] + h * e, p)).reshape(-1) - F0) / h for e in np.eye(nlp.nu)
     ])
-    np.testing.assert_allclose(par["A"][k].value, A_fd, atol=1e-5)
-    np.testing.assert_allclose(par["B"][k].value, B_fd, atol=1e-5)
-    np.testing.assert_allclose(par["gap"].value[k], F0 - X[k + 1], atol=1e-12)
+    val = solver.qp.value_of
+    np.testing.assert_allclose(val(par["A"][k]), A_fd, atol=1e-5)
+    np.testing.assert_allclose(val(par["B"][k]), B_fd, atol=1e-5)
+    np.testing.assert_allclose(val(par["gap"])[k], F0 - X[k + 1], atol=1e-12)
     # gradient of dt * (L - barrier) by central differences
     ocp = problem.ocp
     lm = ca.Function("lm", [ocp.x, ocp.u], [ocp.dt * (ocp.l - ocp.cost_terms["barrier"])])
@@ -123,7 +125,7 @@ def test_linearisation_matches_finite_differences(variant, problem, nlp):
         return float(lm(z[: nlp.nx], z[nlp.nx:]))
 
     q_fd = np.array([(f(zk + h * e) - f(zk - h * e)) / (2 * h) for e in np.eye(zk.size)])
-    np.testing.assert_allclose(par["q"].value[k], q_fd, atol=1e-7)
+    np.testing.assert_allclose(val(par["q"])[k], q_fd, atol=1e-7)
 
 
 # -------------------------------------------------------------- DPP contract
@@ -138,8 +140,9 @@ def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     assert sol.status.ok
     prog = prob._cache.param_prog  # cvxpy's canonicalised parametric program
     assert prog is not None
-    A_before = solver.qp.params["A"][0].value.copy()
-    room_before = solver.qp.params["room"].value.copy()
+    val = solver.qp.value_of
+    A_before = val(solver.qp.params["A"][0]).copy()
+    room_before = val(solver.qp.params["room"]).copy()
     problem.plant.step(sol.U[0], problem.sampling_time, np.random.default_rng(3))
     x = problem.estimator.update(sol.U[0], problem.plant, problem.sampling_time)
     sol2 = solver.solve(x, None, sol.shifted())
@@ -147,8 +150,8 @@ def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     assert solver.qp.problem is prob
     assert prob._cache.param_prog is prog  # not canonicalised again
     assert all(a is b for a, b in zip(prob.parameters(), params, strict=True))
-    changed = not (np.array_equal(A_before, solver.qp.params["A"][0].value)
-                   and np.array_equal(room_before, solver.qp.params["room"].value))
+    changed = not (np.array_equal(A_before, val(solver.qp.params["A"][0]))
+                   and np.array_equal(room_before, val(solver.qp.params["room"])))
     assert changed
 
 
@@ -254,6 +257,9 @@ def test_solver_error_maps_to_numerical_error(problem, nlp, monkeypatch):
         raise cp.error.SolverError("simulated failure")
 
     monkeypatch.setattr(solver.qp.problem, "solve", boom)
+    if solver.qp._direct is not None:  # Clarabel: the canonical program, not Problem.solve
+        monkeypatch.setattr(solver.qp._direct, "solver", SimpleNamespace(
+            is_data_update_allowed=lambda: True, update=boom))
     sol = solver.solve(x0_of(problem), None, None)
     assert sol.status is Status.NUMERICAL_ERROR
     assert "simulated failure" in sol.extras["message"]
@@ -335,3 +341,35 @@ def test_level_groups_without_a_chance_constraint_need_the_options(problem):
         make("clarabel", Transcription(bare), mode="rti")
     solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8)
     assert solver.tightening.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)
+
+
+# ------------------------------------------------- Clarabel on the canonical data
+@pytest.mark.skipif("clarabel" not in VARIANTS, reason="needs cvxpy's Clarabel")
+def test_direct_data_equal_cvxpys_parameter_map(problem, nlp):
+    """The labelled gathers give exactly the data of ``ParamConeProg.apply_parameters``."""
+    solver = make("clarabel", nlp, mode="rti")
+    x0 = x0_of(problem)
+    guess = nlp.initial_guess(x0)
+    solver.qp.linearise(x0, problem.ocp.p_default, guess.X, guess.U)
+    direct = solver.qp._direct
+    vals = solver.qp._vals
+    P, q, d, A, b = direct.problem_data(vals)
+    P_ref, q_ref, d_ref, A_ref, b_ref = direct.prog.apply_parameters(
+        vals, keep_zeros=True, quad_obj=True)
+    np.testing.assert_array_equal((A + A_ref).toarray(), 0.0)  # Clarabel: A x + s = b
+    np.testing.assert_array_equal(b, b_ref)
+    np.testing.assert_array_equal(q, q_ref)
+    assert d == pytest.approx(float(d_ref), rel=0, abs=0)
+    np.testing.assert_array_equal(P.toarray(), np.triu(P_ref.toarray()))
+
+
+@pytest.mark.skipif("clarabel" not in VARIANTS, reason="needs cvxpy's Clarabel")
+def test_direct_closed_loop_equals_problem_solve(problem, nlp):
+    """Same seed: the canonical-data path applies the inputs ``Problem.solve`` does."""
+    fast = make("clarabel", nlp, mode="rti")
+    slow = make("clarabel", nlp, mode="rti")
+    slow.qp._direct = None  # through Problem.solve(warm_start=True)
+    a = run_closed_loop(problem, fast, nlp, seed=1, steps=6)
+    b = run_closed_loop(problem, slow, nlp, seed=1, steps=6)
+    cols = [c for c in a.columns if c.startswith("input_")]
+    np.testing.assert_allclose(a[cols].to_numpy(), b[cols].to_numpy(), rtol=0, atol=1e-9)

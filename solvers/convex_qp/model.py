@@ -5,6 +5,15 @@ the horizon, compiled where the transcription is), models the QP in the step
 ``(ΔX, ΔU)`` with :class:`cvxpy.Parameter` s that satisfy DPP (so cvxpy canonicalises
 it once), refills the parameters at a linearisation point and solves it. The QP, its
 cost convexification and the tightening are described in :mod:`solvers.convex_qp`.
+
+**Per step with Clarabel**: cvxpy's canonical program is taken once from
+``Problem.get_problem_data``; a step keeps the parameter values in a dict by
+parameter id (no ``Parameter.value`` validation) and hands them to
+:class:`~solvers.convex_qp.direct.DirectClarabel`, which maps them to Clarabel's
+data through the program's own parameter-to-data map and updates one Clarabel
+solver in place — no ``Problem.solve``. With OSQP the QP goes
+through ``Problem.solve(warm_start=True)`` (cvxpy keeps OSQP's workspace and
+warm start). What each part costs per step is measured in ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from mpcbench.codegen import compile_functions
 from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
+from solvers.convex_qp.direct import DirectClarabel
 from solvers.convex_qp.options import ConvexQpOptions
 from solvers.convex_qp.tightening import Tightening
 
@@ -51,8 +61,23 @@ class ParametricQp:
             solver, solve_kwargs, status_of, name)
         self.problem: Any = None
         self.qp_solves = 0
+        #: parameter values by parameter id (what the canonical program reads)
+        self._vals: dict[int, np.ndarray] = {}
+        self._direct: DirectClarabel | None = None  # Clarabel on the canonical data
+        #: the last solution: objective value, ΔX, ΔU, slack (``None`` before a solve)
+        self.value: float = float("nan")
+        self.dX_value: np.ndarray | None = None
+        self.dU_value: np.ndarray | None = None
+        self.slack_value: np.ndarray | None = None
         self._functions()
         self._problem()
+
+    def _set(self, param: Any, value: Any) -> None:
+        """A parameter's value (into the id dict; also ``.value`` off the direct path)."""
+        val = np.asarray(value, dtype=float)
+        self._vals[param.id] = val
+        if self._direct is None:
+            param.value = val
 
     def canonicalise(self) -> None:
         """Let cvxpy canonicalise the DPP problem now, once, rather than in the first solve.
@@ -62,7 +87,13 @@ class ParametricQp:
         first one on this solver object. A failure here resurfaces in ``solve``.
         """
         try:
-            self.problem.get_problem_data(self.solver)
+            for param in self.problem.parameters():  # any values: canonicalisation only
+                if param.value is None:
+                    param.value = np.zeros(param.shape)
+            data, chain, inverse = self.problem.get_problem_data(self.solver)
+            if self.solver == "CLARABEL":
+                wanted = {"dX": self.dX, "dU": self.dU, "slack": self.slack}
+                self._direct = DirectClarabel(data, chain, inverse, wanted, self.solve_kwargs)
         except MemoryError:
             n_par = sum(p.size for p in self.problem.parameters())
             n_var = sum(v.size for v in self.problem.variables())
@@ -73,6 +104,16 @@ class ParametricQp:
                 "network or horizon, or another backend") from None
         except Exception:  # noqa: BLE001 - reported by the first solve instead
             pass
+
+    def _direct_solve(self) -> str:
+        """One QP through :class:`~solvers.convex_qp.direct.DirectClarabel`; cvxpy's status."""
+        missing = [p for p in self.problem.parameters() if p.id not in self._vals]
+        if missing:
+            raise ValueError(f"parameter {missing[0].name()} has no value")
+        status, self.value, out = self._direct.solve(self._vals)
+        self.dX_value, self.dU_value = out.get("dX"), out.get("dU")
+        self.slack_value = out.get("slack")
+        return status
 
     def _functions(self) -> None:
         """Stage linearisation ``(F, A, B, L, q, H, g, G)`` of the OCP, mapped over the horizon.
@@ -181,6 +222,8 @@ class ParametricQp:
     def reset(self) -> None:
         """Forget the previous run: cvxpy's cached solver object holds OSQP's warm start."""
         self.qp_solves = 0
+        if self._direct is not None:
+            self._direct.reset()
         cache = getattr(self.problem, "_solver_cache", None)
         if isinstance(cache, dict):
             cache.clear()
@@ -197,43 +240,49 @@ class ParametricQp:
         A = np.asarray(out["A"]).reshape(nx, N, nx).transpose(1, 0, 2)
         B = np.asarray(out["B"]).reshape(nx, N, nu).transpose(1, 0, 2)
         H = np.asarray(out["H"]).reshape(nx + nu, N, nx + nu).transpose(1, 0, 2)
-        par["Rd"].value = np.sqrt(np.maximum(H[:, self._diag_idx, self._diag_idx], 0.0))
+        self._set(par["Rd"], np.sqrt(np.maximum(H[:, self._diag_idx, self._diag_idx], 0.0)))
         for j, b in enumerate(self._blocks):
             Rb = psd_factor(H[:, b[:, None], b[None, :]])
             for k in range(N):
-                par["Rb"][j][k].value = Rb[k]
-        par["dx0"].value = x0 - X[0]
-        par["gap"].value = x_next - X[1:]
-        par["q"].value = np.asarray(out["q"]).T
+                self._set(par["Rb"][j][k], Rb[k])
+        self._set(par["dx0"], x0 - X[0])
+        self._set(par["gap"], x_next - X[1:])
+        self._set(par["q"], np.asarray(out["q"]).T)
         for k in range(N):
-            par["A"][k].value = A[k]
-            par["B"][k].value = B[k]
+            self._set(par["A"][k], A[k])
+            self._set(par["B"][k], B[k])
         lN, qN, HN = self._terminal(X[-1], p)
-        par["qN"].value = np.asarray(qN).reshape(-1)
+        self._set(par["qN"], np.asarray(qN).reshape(-1))
         if self._terminal_curved:
-            par["RN"].value = psd_factor(np.asarray(HN))
+            self._set(par["RN"], psd_factor(np.asarray(HN)))
         self.model_cost = float(np.sum(np.asarray(out["l"]))) + float(lN)
-        self.max_gap = float(np.max(np.abs(par["gap"].value), initial=0.0))
+        self.max_gap = float(np.max(np.abs(self._vals[par["gap"].id]), initial=0.0))
         delta = o.trust_region * self._u_range
-        par["du_lo"].value = np.maximum(ocp.u_lb - U, -delta)
-        par["du_hi"].value = np.minimum(ocp.u_ub - U, delta)
+        self._set(par["du_lo"], np.maximum(ocp.u_lb - U, -delta))
+        self._set(par["du_hi"], np.minimum(ocp.u_ub - U, delta))
         if "dx_lo" in par:
-            par["dx_lo"].value = ocp.x_lb[self._xlo_idx] - X[1:, self._xlo_idx]
+            self._set(par["dx_lo"], ocp.x_lb[self._xlo_idx] - X[1:, self._xlo_idx])
         if "dx_hi" in par:
-            par["dx_hi"].value = ocp.x_ub[self._xhi_idx] - X[1:, self._xhi_idx]
+            self._set(par["dx_hi"], ocp.x_ub[self._xhi_idx] - X[1:, self._xhi_idx])
         if ocp.ng:
             G = np.asarray(out["G"]).reshape(ocp.ng, N, nx + nu).transpose(1, 0, 2)
-            par["g"].value = np.asarray(out["g"]).T
+            self._set(par["g"], np.asarray(out["g"]).T)
             for k in range(N):
-                par["G"][k].value = G[k]
+                self._set(par["G"][k], G[k])
         if self.tight.n_pools:
-            par["slope"].value, par["room"].value = self.tight.slope_and_room(X)
+            slope, room = self.tight.slope_and_room(X)
+            self._set(par["slope"], slope)
+            self._set(par["room"], room)
+
+    def value_of(self, param: Any) -> np.ndarray:
+        """The value a parameter was last given."""
+        return self._vals[param.id]
 
     def predicted_change(self) -> float:
         """Change of the model merit ``L_model + ρ Σ max(0, violation)`` the QP predicts."""
-        value = float(self.problem.value)
+        value = self.value
         if self.slack is not None:
-            now = np.maximum(-self.params["room"].value, 0.0)
+            now = np.maximum(-self._vals[self.params["room"].id], 0.0)
             value -= self.opts.slack_weight * float(np.sum(now))
         return value
 
@@ -241,19 +290,27 @@ class ParametricQp:
         """Solve the QP with the current parameters; never raises."""
         t0 = time.perf_counter()
         try:
-            with warnings.catch_warnings():  # inaccuracy is reported through the status
-                warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=self.solver, warm_start=True,
-                                   **self.solve_kwargs)
-            status = self.status_of(self.problem.status)
-            msg = str(self.problem.status)
+            if self._direct is not None:
+                name = self._direct_solve()
+            else:
+                with warnings.catch_warnings():  # inaccuracy is reported through the status
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=self.solver, warm_start=True,
+                                       **self.solve_kwargs)
+                name = str(self.problem.status)
+                self.value = float(self.problem.value) if self.problem.value is not None \
+                    else float("nan")
+                self.dX_value, self.dU_value = self.dX.value, self.dU.value
+                self.slack_value = None if self.slack is None else self.slack.value
+            status = self.status_of(name)
+            msg = name
         except cp.error.SolverError as exc:
             status, msg = Status.NUMERICAL_ERROR, f"SolverError: {exc}"[:200]
         except (ValueError, ArithmeticError) as exc:  # e.g. NaN parameter values
             status, msg = Status.NUMERICAL_ERROR, f"{type(exc).__name__}: {exc}"[:200]
         self.qp_solves += 1
-        if status.ok and (self.dX.value is None or self.dU.value is None
-                          or not np.all(np.isfinite(self.dU.value))):
+        if status.ok and (self.dX_value is None or self.dU_value is None
+                          or not np.all(np.isfinite(self.dU_value))):
             status = Status.NUMERICAL_ERROR
         return status, time.perf_counter() - t0, msg
 

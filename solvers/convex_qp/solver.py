@@ -130,7 +130,7 @@ class ConvexQpSolver(Backend):
             status = qp_status
             if not qp_status.ok:
                 break
-            dX, dU = qp.dX.value, qp.dU.value
+            dX, dU = qp.dX_value, qp.dU_value
             X, U = X + dX, U + dU
             step = float(max(np.max(np.abs(dX)), np.max(np.abs(dU))))
             decrease = qp.predicted_change()
@@ -152,9 +152,9 @@ class ConvexQpSolver(Backend):
             U = np.clip(U, nlp.ocp.u_lb, nlp.ocp.u_ub)  # solver tolerance only
             ev = nlp.evaluate(X, U, x0, p_vec)
             extras.update(nlp_cost=ev.cost, nlp_violation=ev.max_violation,
-                          qp_objective=float(qp.problem.value))
-            if qp.slack is not None and qp.slack.value is not None:
-                extras["slack_max"] = float(np.max(qp.slack.value, initial=0.0))
+                          qp_objective=qp.value)
+            if qp.slack_value is not None:
+                extras["slack_max"] = float(np.max(qp.slack_value, initial=0.0))
             return Solution(X=X, U=U, status=status, iterations=iters, solve_time=elapsed,
                             cost=ev.cost, extras=extras)
         return Solution(X=np.array(guess.X), U=np.array(guess.U), status=status,
