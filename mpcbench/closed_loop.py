@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench.deadline import Deadlines
+from mpcbench.fastcall import FastCall
 from mpcbench.optimality import plan_quality, relative_gap
 from mpcbench.problem import Problem
 from mpcbench.solution import Solution, Solver, Status
@@ -135,7 +136,7 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
     guess: Solution | None = None
     plan: Solution | None = None  # last successful plan
     plan_age = 0
-    stage_cost = transcription.functions["stage_cost"]
+    stage_cost = FastCall(transcription.functions["stage_cost"]).vector
     x_names = [f"state_{n}" for n in ocp.state_names]
     u_names = [f"input_{n}" for n in ocp.input_names]
     solve_time_limit = clock.solve_limit
@@ -174,7 +175,7 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
             status=sol.status.value,
             fallback=not ok,
             cost=float(sol.cost),
-            stage_cost=dt * float(stage_cost(x, u, p)),
+            stage_cost=dt * float(stage_cost(x, u, p)[0]),
         )
         for key, val in sol.extras.items():
             if isinstance(val, (int, float, np.floating)):

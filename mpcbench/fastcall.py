@@ -54,6 +54,18 @@ class FastCall:
                 o[:] = np.asarray(r.nonzeros() if hasattr(r, "nonzeros") else r).reshape(-1)
         return self.out
 
+    def vector(self, *inputs: np.ndarray | float) -> np.ndarray:
+        """Evaluate; the first output as a new flat array of all its entries (column-major).
+
+        Equal, bit for bit, to ``np.asarray(fn(*inputs), float).reshape(-1, order="F")``
+        (the same evaluation, without the ``DM`` conversions).
+        """
+        out = self(*inputs)[0]
+        if self._dense[0]:
+            return out.copy()
+        return np.asarray(ca.DM(self.fn.sparsity_out(0), out), dtype=float).reshape(-1,
+                                                                                   order="F")
+
     def again(self) -> list[np.ndarray]:
         """Evaluate once more on the inputs of the last call (no copying: the C time alone)."""
         if self._buf is not None:

@@ -99,3 +99,22 @@ def test_fastcall_again_repeats_the_last_evaluation():
     assert float(call.again()[0][0]) == first
     call(x2)
     assert float(call.again()[0][0]) == pytest.approx(float(f(x2)), rel=1e-14)
+
+
+def test_fastcall_vector_is_the_dm_call_bit_for_bit():
+    """``FastCall.vector`` (the closed loop's plant, estimator and stage cost) returns exactly
+    what the ``DM`` call does, for dense and structurally sparse outputs alike."""
+    from mpcbench.fastcall import FastCall
+
+    x = ca.SX.sym("x", 3)
+    dense = ca.Function("d", [x], [ca.vertcat(ca.exp(-x[0] * x[1]), ca.sin(x[2]) / 3, x[0])])
+    sparse = ca.Function("s", [x], [ca.vertcat(ca.SX(1, 1), x[1] ** 3, ca.SX(1, 1))])
+    rng = np.random.default_rng(5)
+    for fn in (dense, sparse):
+        call = FastCall(fn)
+        for _ in range(20):
+            v = rng.standard_normal(3)
+            want = np.asarray(fn(v), dtype=float).reshape(-1)
+            got = call.vector(v)
+            assert got.shape == want.shape
+            assert np.array_equal(got, want)

@@ -26,10 +26,10 @@ exactly: ``x̂ = x``.
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
 from formulations.sensing.model import Drift, SensingModel
+from mpcbench.fastcall import FastCall
 
 
 def as_vector(value) -> np.ndarray:
@@ -41,8 +41,8 @@ def mean_drift(model: SensingModel) -> Drift:
     """The process' mean dynamics ``f_µ`` on numbers: the spec's ``drift``, else compiled."""
     if model.spec.drift is not None:
         return model.spec.drift
-    rhs: ca.Function = model.numeric()["mean_rhs"]
-    return lambda values, flows: as_vector(rhs(values, flows))
+    rhs = FastCall(model.numeric()["mean_rhs"])
+    return rhs.vector
 
 
 class SensingPlant:
@@ -52,7 +52,7 @@ class SensingPlant:
         self.model = model
         spec = model.spec
         self.drift = mean_drift(model)
-        self.rho_a = model.numeric()["rho_a"]
+        self.rho_a = FastCall(model.numeric()["rho_a"]).vector
         self.sigma = np.sqrt(np.asarray(spec.disturbance_variance, dtype=float))
         self.x0 = np.asarray(spec.initial, dtype=float)
         self.robot0 = np.asarray(spec.robot_starts, dtype=float)[: model.n_r].reshape(-1)
@@ -71,7 +71,7 @@ class SensingPlant:
 
     def applied_flows(self, u: np.ndarray) -> np.ndarray:
         """Process inputs that take effect under ``u`` (3.6): ``ρ_a(x_r) ⊙ u_p``."""
-        rho = as_vector(self.rho_a(self.robots))
+        rho = self.rho_a(self.robots)
         return rho * u[self.n_robot : self.n_robot + rho.size]
 
     def step(self, u: np.ndarray, dt: float, rng: np.random.Generator) -> None:
@@ -98,8 +98,8 @@ class SensingEstimator:
         self.model = model
         num = model.numeric()
         self.drift = mean_drift(model)
-        self.rho_m, self.rho_a, self.variance_step = (num["rho_m"], num["rho_a"],
-                                                      num["variance_step"])
+        self.rho_m, self.rho_a, self.variance_step = (
+            FastCall(num[k]).vector for k in ("rho_m", "rho_a", "variance_step"))
         self.T_obs, self.perfect = model.settings.T_obs, model.n_r == 0
         self.x0 = model.initial_state()
         self.n_robot = model.n_r * model.d
@@ -121,13 +121,13 @@ class SensingEstimator:
     def update(self, u: np.ndarray, plant: SensingPlant, dt: float) -> np.ndarray:
         """Advance the estimate over the interval of length ``dt`` in which ``u`` was applied."""
         before = plant.previous_robots
-        self.var = as_vector(self.variance_step(self.var, before, dt))
+        self.var = self.variance_step(self.var, before, dt)
         if self.perfect:
             self.mean = plant.outputs()
         else:
-            rho = as_vector(self.rho_a(before))
+            rho = self.rho_a(before)
             flows = rho * u[self.n_robot : self.n_robot + rho.size]
             self.mean = self.mean + dt * self.drift(self.mean, flows)
-            gain = 1.0 - np.exp(-as_vector(self.rho_m(plant.robots)) * dt / self.T_obs)
+            gain = 1.0 - np.exp(-self.rho_m(plant.robots) * dt / self.T_obs)
             self.mean = self.mean + gain * (plant.outputs() - self.mean)
         return self.state(plant)
