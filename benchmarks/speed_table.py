@@ -6,8 +6,11 @@ backends' phase timers (``time.perf_counter``) are redirected to
 ``time.process_time`` in this process, so the preparation / feedback split and
 the per-step time do not count the time other jobs on the machine take. Columns:
 CPU ms per step (median, p95), SQP-RTI's preparation and feedback (medians),
-iterations per step, failed steps (the closed loop's fallback) and the
-closed-loop cost and MAE (:func:`mpcbench.metrics.run_metrics`).
+iterations per step, failed steps (the closed loop's fallback), the closed
+loop's own CPU time per step outside the solver (plant, estimator, guess shift,
+trace record: ``outside``, the median over steps) and the closed-loop cost and MAE
+(:func:`mpcbench.metrics.run_metrics`). The JSON rows also carry the medians of
+the convex-QP backend's linearisation and QP phases (``lin_ms``, ``qp_ms``).
 
 ``--against DIR`` compares this tree with the source tree ``DIR`` (e.g. a
 ``git worktree`` of an older commit): the measuring child process is started
@@ -47,6 +50,7 @@ COLUMNS = (("cpu_median_ms", "CPU ms/step (median)", "{:.2f}"),
            ("feedback_ms", "feedback", "{:.2f}"),
            ("iterations", "iterations", "{:.2f}"),
            ("failures", "failures", "{:.0f}"),
+           ("outside_ms", "outside", "{:.2f}"),
            ("closed_loop_cost", "closed-loop cost", "{:.6g}"),
            ("mae", "MAE", "{:.6g}"))
 
@@ -84,10 +88,12 @@ def measure(case: str, name: str, opts: dict, steps: int, seed: int) -> dict:
     solver = registry.solver(name)
     solver.setup(tr, opts)
     cpu: list[float] = []
+    starts: list[float] = []
     solve = solver.solve
 
     def timed(*args, **kwargs):
         c0 = time.process_time()
+        starts.append(c0)
         try:
             return solve(*args, **kwargs)
         finally:
@@ -95,6 +101,9 @@ def measure(case: str, name: str, opts: dict, steps: int, seed: int) -> dict:
 
     solver.solve = timed
     trace = run_closed_loop(prob, solver, tr, seed=seed, steps=steps)
+    # the loop's own CPU time of step k: from the start of solve k to that of solve k + 1,
+    # less solve k
+    outside = np.diff(starts) - np.asarray(cpu[:-1])
     m = run_metrics(prob.metrics, trace, prob.ocp.state_names, prob.sampling_time)
     body = trace.iloc[1:]
     ms = 1e3 * np.asarray(cpu[1:])
@@ -102,8 +111,11 @@ def measure(case: str, name: str, opts: dict, steps: int, seed: int) -> dict:
            "cpu_median_ms": float(np.median(ms)), "cpu_p95_ms": float(np.percentile(ms, 95)),
            "iterations": float(body["iterations"].mean()), "failures": int(trace["fallback"].sum()),
            "closed_loop_cost": m["closed_loop_cost"], "mae": m["mae_mean"],
-           "plan_u0": trace[[c for c in trace.columns if c.startswith("input_")]].to_numpy().tolist()}
-    for key, col in (("prep_ms", "extra_t_preparation"), ("feedback_ms", "extra_t_feedback")):
+           "outside_ms": float(1e3 * np.median(outside[1:])) if outside.size > 1 else None,
+           "plan_u0": trace[[c for c in trace.columns if c.startswith("input_")]
+                            ].to_numpy().tolist()}
+    for key, col in (("prep_ms", "extra_t_preparation"), ("feedback_ms", "extra_t_feedback"),
+                     ("lin_ms", "extra_t_linearise"), ("qp_ms", "extra_t_qp")):
         if col in body and body[col].notna().any():
             row[key] = float(1e3 * body[col].median())
     return row
@@ -139,7 +151,7 @@ def median_rows(runs: list[list[dict]]) -> list[dict]:
     out = []
     for rows in zip(*runs, strict=True):
         row = dict(rows[0])
-        for key, _, _ in COLUMNS:
+        for key in [k for k, _, _ in COLUMNS] + ["lin_ms", "qp_ms"]:
             vals = [r[key] for r in rows if r.get(key) is not None]
             row[key] = float(np.median(vals)) if vals else None
         out.append(row)
@@ -162,8 +174,8 @@ def markdown(rows: list[dict]) -> str:
 
 def compare(new: list[dict], old: list[dict], old_runs: list[list[dict]],
             new_runs: list[list[dict]]) -> str:
-    keys = ("cpu_median_ms", "cpu_p95_ms", "prep_ms", "feedback_ms", "iterations",
-            "closed_loop_cost", "mae")
+    keys = ("cpu_median_ms", "cpu_p95_ms", "prep_ms", "feedback_ms", "lin_ms", "qp_ms",
+            "outside_ms", "iterations", "closed_loop_cost", "mae")
     lines = []
     for i, (a, b) in enumerate(zip(old, new, strict=True)):
         lines.append(f"{b['case']} {b['solver']} {b['options'] or ''}")
