@@ -1,6 +1,7 @@
 """Benchmark of the convex-relaxed QP backend next to Ipopt, all measured within one run.
 
-Two parts (``--part timing``, ``--part closed-loop`` or ``--part all``):
+Three parts (``--part timing``, ``--part closed-loop``, ``--part phases`` or
+``--part all``):
 
 * **timing** — per-step solve time of the first solve (which includes cvxpy's
   one-time DPP canonicalisation and the QP solver's setup) against the later
@@ -9,12 +10,17 @@ Two parts (``--part timing``, ``--part closed-loop`` or ``--part all``):
 * **closed-loop** — violation % and MAE of the true levels (thesis Table 5.1
   shape, :func:`mpcbench.metrics.run_metrics`) on every 1D scenario over seeds,
   each solver on the same seeds, plus the mean gap between the QP plan's
-  common-NLP cost and its own relaxed objective.
+  common-NLP cost and its own relaxed objective;
+* **phases** — what one RTI QP of ``convex-qp:clarabel`` costs, piece by piece, on
+  the path through ``Problem.solve(warm_start=True)`` and on the canonical-data
+  path (:class:`solvers.convex_qp.direct.DirectClarabel`), at the same
+  linearisation point, the two alternating (A B A B) in one process.
 
 Usage::
 
     python benchmarks/bench_convex_qp.py --part timing --steps 60
     python benchmarks/bench_convex_qp.py --part closed-loop --steps 2000 --seeds 10
+    python benchmarks/bench_convex_qp.py --part phases --network 1d --scenario 1S
 
 Only one process runs at a time; numbers are medians or ratios of this run.
 """
@@ -92,6 +98,59 @@ def closed_loop(solvers: list[str], scenarios: list[str], steps: int,
     return pd.DataFrame(rows)
 
 
+def phases(network: str, scenario: str, repeats: int) -> pd.DataFrame:
+    """Per-QP CPU ms of each piece of both paths (medians over ``repeats`` A B rounds)."""
+    time.perf_counter = time.process_time
+    problem = registry.formulation("canal", network=network).build(scenario)
+    nlp = Transcription(problem.ocp)
+    solver = registry.solver("convex-qp:clarabel")
+    solver.setup(nlp, {"mode": "rti"})
+    trace = run_closed_loop(problem, solver, nlp, seed=0, steps=5)
+    x0 = trace[[c for c in trace.columns if c.startswith("state_")]].iloc[-1].to_numpy()
+    qp = solver.qp
+    guess = nlp.initial_guess(x0)
+    p = problem.ocp.p_default
+    prob, direct, kw = qp.problem, qp._direct, qp.solve_kwargs
+    params = list(prob.parameters())
+    times: dict[str, list[float]] = {}
+
+    def assign(values: dict) -> None:
+        for pr in params:
+            pr.value = values[pr.id]
+
+    def clock(key: str, fn, *args, **kwargs):
+        c0 = time.process_time()
+        out = fn(*args, **kwargs)
+        times.setdefault(key, []).append(1e3 * (time.process_time() - c0))
+        return out
+
+    for _ in range(repeats):
+        clock("linearise (CasADi stages, PSD factors)", qp.linearise, x0, p, guess.X, guess.U)
+        vals = {pr.id: qp._vals[pr.id] for pr in params}
+        # ---- A: the cvxpy path, Problem.solve's pieces, then Problem.solve itself
+        for pr in params:
+            pr.value = None
+        clock("cvxpy: Parameter.value (validation)", assign, vals)
+        data, chain, inv = clock("cvxpy: chain.apply (parameter map, formatting)",
+                                 prob.get_problem_data, "CLARABEL")
+        clarabel = chain.solver
+        cache: dict = {}
+        sol = clock("cvxpy: Clarabel set-up + solve", clarabel.solve_via_data, data, True,
+                    False, kw, cache)
+        sol = clock("cvxpy: Clarabel update + solve", clarabel.solve_via_data, data, True,
+                    False, kw, cache)
+        clock("cvxpy: unpack (invert, objective value)", prob.unpack_results, sol, chain, inv)
+        clock("cvxpy: Problem.solve, total", prob.solve, solver="CLARABEL", warm_start=True,
+              **kw)
+        # ---- B: the canonical-data path
+        P, q, d, A, b = clock("direct: parameter map (labelled gathers)",
+                              direct.problem_data, vals)
+        clock("direct: Clarabel update + solve", direct.solve, vals)
+        clock("direct: total (map, update, solve, read)", qp._direct_solve)
+    return pd.DataFrame([{"piece": k, "cpu_ms_median": float(np.median(v))}
+                         for k, v in times.items()])
+
+
 def markdown(df: pd.DataFrame, digits: int = 4) -> str:
     """A Markdown table (pandas' ``to_markdown`` needs the optional ``tabulate``)."""
     def fmt(v: object) -> str:
@@ -105,7 +164,11 @@ def markdown(df: pd.DataFrame, digits: int = 4) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--part", choices=("timing", "closed-loop", "all"), default="all")
+    ap.add_argument("--part", choices=("timing", "closed-loop", "phases", "all"),
+                    default="all")
+    ap.add_argument("--network", default="1d", help="for --part phases")
+    ap.add_argument("--scenario", default="1S", help="for --part phases")
+    ap.add_argument("--repeats", type=int, default=15, help="for --part phases")
     ap.add_argument("--solvers", nargs="+", default=[
         "convex-qp:clarabel@rti", "convex-qp:clarabel@scp", "convex-qp:osqp@rti",
         "convex-qp:osqp@scp", "casadi:ipopt"])
@@ -119,6 +182,14 @@ def main() -> None:
     if args.part in ("timing", "all"):
         tab = timing(args.solvers, "1S", args.steps or 60, seed=0)
         print("\n## Per-step solve time, 1D canal scenario 1S, N = 30 (ms)\n")
+        print(markdown(tab, 3))
+    if args.part in ("phases", "all"):
+        from mpcbench.bench import pin_to_cpu
+
+        pin_to_cpu(1)
+        tab = phases(args.network, args.scenario, args.repeats)
+        print(f"\n## One RTI QP of convex-qp:clarabel, {args.network} {args.scenario} "
+              "(CPU ms, medians)\n")
         print(markdown(tab, 3))
     if args.part in ("closed-loop", "all"):
         rows = closed_loop(args.solvers, args.scenarios, args.steps or 2000,

@@ -38,8 +38,10 @@ import numpy as np
 from mpcbench.codegen import compile_source
 from mpcbench.transcription import Transcription
 from solvers.sqp.hessian import BlockConvexifier
+from solvers.sqp.riccati import RiccatiConvexifier
 
 _KERNEL = Path(__file__).with_name("prep_kernel.c")
+_LINALG = Path(__file__).with_name("linalg_kernel.c")
 _P = ctypes.c_void_p
 
 
@@ -167,7 +169,7 @@ class CompiledPreparation:
                                    np.int64)
         self._work = np.zeros(conv._work.size)
         plan.work = self._work.ctypes.data
-        self._scratch = np.zeros(3 * s_max * s_max + 16 * s_max)
+        self._scratch = np.zeros(4 * s_max * s_max + 16 * s_max)
         plan.scratch = self._scratch.ctypes.data
         self.Px = np.zeros(conv.nnz)
         self.gather(self._work, self.Px, src=conv.src)
@@ -239,8 +241,81 @@ def compiled_preparation(nlp: Transcription, conv: BlockConvexifier | None
     gen = ca.CodeGenerator("mpcbench_sqp_prep.c", {"with_header": False})
     gen.add(fn)
     source = (gen.dump() + "\n#define PREP_FUNCTION mpcbench_sqp_prep\n"
-              + _KERNEL.read_text())
+              + _LINALG.read_text() + _KERNEL.read_text())
     lib = compile_source(source, f"sqp_prep_{nlp.ocp.name}")
     if lib is None:
         return None
     return CompiledPreparation(nlp, fn, lib, conv)
+
+
+_RICCATI = Path(__file__).with_name("riccati_kernel.c")
+
+
+class _Riccati(ctypes.Structure):
+    _fields_ = [("N", ctypes.c_longlong), ("nx", ctypes.c_longlong), ("nu", ctypes.c_longlong),
+                ("n_hess", ctypes.c_longlong), ("h_stage", _P), ("h_i", _P), ("h_j", _P),
+                ("n_jac", ctypes.c_longlong), ("j_sel", _P), ("j_stage", _P), ("j_i", _P),
+                ("j_j", _P), ("nnz", ctypes.c_longlong), ("src", _P),
+                ("H", _P), ("G", _P), ("M", _P), ("P", _P), ("work", _P), ("scratch", _P),
+                ("n_modified", ctypes.c_longlong)]
+
+
+class CompiledRiccati:
+    """:meth:`RiccatiConvexifier.transform <solvers.sqp.riccati.RiccatiConvexifier.transform>`
+    as one C call (``riccati_kernel.c``; the same sweep, the eigenpairs below ``δ`` of a
+    failing ``R̃`` by the routines of the compiled preparation).
+
+    ``rc`` is the convexifier whose index maps and cost-to-go array (``rc.P``) it uses.
+    """
+
+    def __init__(self, rc: RiccatiConvexifier, lib: Path):
+        self.rc = rc
+        self._fn = ctypes.CDLL(str(lib)).mpcbench_riccati
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [_P, _P, _P, _P, ctypes.c_double, _P, ctypes.c_longlong, _P,
+                             ctypes.c_double, _P, _P]
+        N, nx, nu, ns = rc.N, rc.nx, rc.nu, rc.ns
+        keep = self._keep = [np.ascontiguousarray(a, dtype=np.int64) for a in (
+            rc.h_stage, rc.h_i, rc.h_j, rc.j_sel, rc.j_stage, rc.j_i, rc.j_j, rc.src)]
+        bufs = self._bufs = [np.zeros((N + 1) * ns * ns), np.zeros(N * nx * ns),
+                             np.zeros(N * ns * ns), np.zeros(N * ns * ns + nx * nx),
+                             np.zeros(nx * ns + 4 * nu * nu + 2 * nu * nx + 3 * nu
+                                      + 2 * nu * nu + 16 * nu)]
+        rc.P = np.zeros((N + 1, nx, nx))  # C-contiguous: the kernel writes it
+        self._r = _Riccati(N, nx, nu, rc.h_stage.size, *(k.ctypes.data for k in keep[:3]),
+                           rc.j_sel.size, *(k.ctypes.data for k in keep[3:7]), rc.nnz,
+                           keep[7].ctypes.data, bufs[0].ctypes.data, bufs[1].ctypes.data,
+                           bufs[2].ctypes.data, rc.P.ctypes.data, bufs[3].ctypes.data,
+                           bufs[4].ctypes.data, 0)
+        self._none = np.zeros(1)
+        self._none_i = np.zeros(1, dtype=np.int64)
+
+    def transform(self, hess_nz: np.ndarray, jac_nz: np.ndarray, c_dyn: np.ndarray,
+                  delta: float, active: np.ndarray | None, d_active: np.ndarray | None,
+                  rho: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(P̃ nonzeros, gradient shift)``: the arguments of the NumPy ``transform``."""
+        rc = self.rc
+        hess = np.ascontiguousarray(hess_nz, dtype=float)
+        jac = np.ascontiguousarray(jac_nz, dtype=float)
+        gv = np.ascontiguousarray(c_dyn, dtype=float)
+        n_act = 0 if active is None else int(active.size)
+        act = np.ascontiguousarray(active, dtype=np.int64) if n_act else self._none_i
+        dact = np.ascontiguousarray(d_active, dtype=float) if n_act else self._none
+        Px, dq = np.empty(rc.nnz), np.empty(rc.n)
+        flag = self._fn(ctypes.byref(self._r), hess.ctypes.data, jac.ctypes.data,
+                        gv.ctypes.data, float(delta), act.ctypes.data, n_act, dact.ctypes.data,
+                        float(rho), Px.ctypes.data, dq.ctypes.data)
+        if flag:
+            raise RuntimeError(f"the compiled Riccati convexification failed (flag {flag})")
+        rc.n_modified_last = int(self._r.n_modified)
+        rc.n_modified += rc.n_modified_last
+        return Px, dq
+
+
+def compiled_riccati(rc: RiccatiConvexifier) -> CompiledRiccati | None:
+    """The compiled Riccati convexification of ``rc``, or ``None`` without a C compiler."""
+    source = ("#include <math.h>\n#ifndef CASADI_SYMBOL_EXPORT\n"
+              "#define CASADI_SYMBOL_EXPORT __attribute__((visibility(\"default\")))\n#endif\n"
+              + _LINALG.read_text() + _RICCATI.read_text())
+    lib = compile_source(source, "sqp_riccati")
+    return None if lib is None else CompiledRiccati(rc, lib)

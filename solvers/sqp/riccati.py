@@ -44,6 +44,8 @@ its exact (tiny) curvature near convergence.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 from scipy.linalg import lapack
@@ -146,6 +148,8 @@ class RiccatiConvexifier:
         self.nnz = order.size
         self._work = np.empty(N * ns * ns + nx * nx)
         self.P = np.zeros((N + 1, nx, nx))  # cost-to-go of the last call
+        #: the same transform compiled (:class:`solvers.sqp.compiled.CompiledRiccati`)
+        self.kernel: Any = None
         #: stages whose R̃ was modified in the last call / so far
         self.n_modified_last = 0
         self.n_modified = 0
@@ -169,6 +173,8 @@ class RiccatiConvexifier:
             there and the curvature ``ρ`` of the proximal term ``½ ρ (d_i − d̄_i)²``
             added for each (see :meth:`recover_bounds`).
         """
+        if self.kernel is not None:
+            return self.kernel.transform(hess_nz, jac_nz, c_dyn, delta, active, d_active, rho)
         N, nx, ns = self.N, self.nx, self.ns
         H = np.zeros((N + 1, ns, ns))
         H[self.h_stage, self.h_i, self.h_j] = hess_nz

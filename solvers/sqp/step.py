@@ -24,7 +24,7 @@ from mpcbench.errors import ConfigError
 from mpcbench.kkt import KktResidual
 from mpcbench.transcription import Transcription
 from solvers.sqp.active_set import RiccatiActiveSet
-from solvers.sqp.compiled import CompiledPreparation, compiled_preparation
+from solvers.sqp.compiled import CompiledPreparation, compiled_preparation, compiled_riccati
 from solvers.sqp.evaluator import Linearization, NlpEvaluator
 from solvers.sqp.hessian import BlockConvexifier
 from solvers.sqp.hpipm import HpipmBackend, hpipm_available
@@ -88,6 +88,8 @@ class QpStep:
         if opts.compiled_preparation:
             self.prep = compiled_preparation(
                 nlp, self.conv if isinstance(self.conv, BlockConvexifier) else None)
+            if self.riccati is not None:
+                self.riccati.kernel = compiled_riccati(self.riccati)
         if self.prep is not None and hasattr(self.qp_backend, "bind"):
             self.qp_backend.bind(self.prep, nlp.nx)
         if isinstance(self.qp_backend, OsqpFastBackend | HpipmBackend | FallbackQpBackend):
