@@ -1,7 +1,7 @@
 """Benchmark of the convex-relaxed QP backend next to Ipopt, all measured within one run.
 
-Three parts (``--part timing``, ``--part closed-loop``, ``--part phases`` or
-``--part all``):
+Four parts (``--part timing``, ``--part closed-loop``, ``--part phases``,
+``--part memory`` or ``--part all``, which leaves out ``memory``):
 
 * **timing** — per-step solve time of the first solve (which includes cvxpy's
   one-time DPP canonicalisation and the QP solver's setup) against the later
@@ -14,13 +14,19 @@ Three parts (``--part timing``, ``--part closed-loop``, ``--part phases`` or
 * **phases** — what one RTI QP of ``convex-qp:clarabel`` costs, piece by piece, on
   the path through ``Problem.solve(warm_start=True)`` and on the canonical-data
   path (:class:`solvers.convex_qp.direct.DirectClarabel`), at the same
-  linearisation point, the two alternating (A B A B) in one process.
+  linearisation point, the two alternating (A B A B) in one process;
+* **memory** — set-up of ``convex-qp:clarabel`` on generated chain networks
+  (``formulations.canal.network.chain_network``, ``--pools``): variables,
+  parameter entries, the size of the dense variables × parameters array cvxpy's
+  quadratic-term extraction allocates, set-up time and peak resident memory
+  (one child process per size; run it under ``ulimit -v`` to see where it stops).
 
 Usage::
 
     python benchmarks/bench_convex_qp.py --part timing --steps 60
     python benchmarks/bench_convex_qp.py --part closed-loop --steps 2000 --seeds 10
     python benchmarks/bench_convex_qp.py --part phases --network 1d --scenario 1S
+    python benchmarks/bench_convex_qp.py --part memory --pools 20 30 40
 
 Only one process runs at a time; numbers are medians or ratios of this run.
 """
@@ -151,6 +157,53 @@ def phases(network: str, scenario: str, repeats: int) -> pd.DataFrame:
                          for k, v in times.items()])
 
 
+def memory_row(pools: int) -> dict:
+    """Set-up of ``convex-qp:clarabel`` on a chain of ``pools`` pools (this process)."""
+    import resource
+
+    from formulations.canal import CanalFormulation
+    from formulations.canal.network import Network, chain_network
+    from mpcbench.errors import SolverUnavailableError
+
+    problem = CanalFormulation(Network.from_dict(chain_network(pools, 1))).build("1S")
+    nlp = Transcription(problem.ocp)
+    solver = registry.solver("convex-qp:clarabel")
+    t0 = time.perf_counter()
+    row: dict = {"pools": pools, "states": nlp.nx}
+    try:
+        solver.setup(nlp, {"mode": "rti"})
+        row["setup_s"] = time.perf_counter() - t0
+        prob = solver.qp.problem
+        n_var = sum(v.size for v in prob.variables())
+        n_par = sum(p.size for p in prob.parameters())
+        row.update(variables=n_var, parameter_entries=n_par,
+                   dense_array_gb=n_var * (n_par + 1) * 8 / 1e9)  # a lower bound
+        x0 = problem.estimator.reset(problem.plant)
+        row["first_solve"] = solver.solve(x0, None, None).status.value
+    except SolverUnavailableError as exc:
+        row["error"] = str(exc)[:120]
+    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+    return row
+
+
+def memory(pools: list[int]) -> pd.DataFrame:
+    """:func:`memory_row` for each size, each in a fresh child process."""
+    import json
+    import subprocess
+    import sys
+
+    rows = []
+    for n in pools:
+        code = ("import json, benchmarks.bench_convex_qp as b; "
+                f"print('ROW', json.dumps(b.memory_row({n})))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        line = [ln for ln in out.stdout.splitlines() if ln.startswith("ROW ")]
+        rows.append(json.loads(line[-1][4:]) if line else
+                    {"pools": n, "error": out.stderr.strip().splitlines()[-1][:120]})
+        print(rows[-1], flush=True)
+    return pd.DataFrame(rows)
+
+
 def markdown(df: pd.DataFrame, digits: int = 4) -> str:
     """A Markdown table (pandas' ``to_markdown`` needs the optional ``tabulate``)."""
     def fmt(v: object) -> str:
@@ -164,8 +217,10 @@ def markdown(df: pd.DataFrame, digits: int = 4) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--part", choices=("timing", "closed-loop", "phases", "all"),
+    ap.add_argument("--part", choices=("timing", "closed-loop", "phases", "memory", "all"),
                     default="all")
+    ap.add_argument("--pools", type=int, nargs="+", default=[20, 30, 40],
+                    help="for --part memory")
     ap.add_argument("--network", default="1d", help="for --part phases")
     ap.add_argument("--scenario", default="1S", help="for --part phases")
     ap.add_argument("--repeats", type=int, default=15, help="for --part phases")
@@ -191,6 +246,10 @@ def main() -> None:
         print(f"\n## One RTI QP of convex-qp:clarabel, {args.network} {args.scenario} "
               "(CPU ms, medians)\n")
         print(markdown(tab, 3))
+    if args.part == "memory":
+        tab = memory(args.pools)
+        print("\n## convex-qp:clarabel set-up on chain networks (1S, N = 30)\n")
+        print(markdown(tab, 4))
     if args.part in ("closed-loop", "all"):
         rows = closed_loop(args.solvers, args.scenarios, args.steps or 2000,
                            list(range(args.seeds)))
