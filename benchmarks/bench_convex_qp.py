@@ -140,6 +140,7 @@ def phases(network: str, scenario: str, repeats: int) -> pd.DataFrame:
         data, chain, inv = clock("cvxpy: chain.apply (parameter map, formatting)",
                                  prob.get_problem_data, "CLARABEL")
         clarabel = chain.solver
+        inv[-1].solver_options = dict(kw)  # as Problem.solve records them
         cache: dict = {}
         sol = clock("cvxpy: Clarabel set-up + solve", clarabel.solve_via_data, data, True,
                     False, kw, cache)
