@@ -49,3 +49,28 @@ def test_calibration_study_sweeps_theta_for_the_chance_constraint_backends():
     thetas = {r.formulation_options["settings"]["theta"] for r in expand(study)}
     assert thetas == {0.5, 0.7, 0.8, 0.9, 0.95, 0.99}
     assert study.scenarios == ["1S", "2SA"] and len(study.seed_list) >= 5
+
+
+def test_the_solver_comparison_configuration_runs_and_reports_on_a_tiny_case(tmp_path):
+    """The shipped comparison (optimality checks along the loop, open-loop section) with
+    one seed of a few steps, a short horizon and two of its backends: the study and its
+    report finish, and the report carries the optimality columns."""
+    import tomli_w
+    import tomllib
+
+    from mpcbench.cli import main
+
+    config = tomllib.loads((STUDIES[0].parent / "solver_comparison.toml").read_text())
+    config.update(seeds=1, duration=4.0, reference_every=2, executor="serial",
+                  scenarios=config["scenarios"][:1],
+                  solvers=[s for s in config["solvers"]
+                           if s["name"] in ("casadi:ipopt", "sqp-rti:osqp")])
+    config["formulation_options"]["settings"]["N"] = 6
+    path = tmp_path / "comparison.toml"
+    path.write_text(tomli_w.dumps(config))
+    out = tmp_path / "res"
+    assert main(["run", str(path), "-o", str(out), "-q", "--no-figures"]) == 0
+    assert main(["report", str(out), "--no-figures"]) == 0
+    report = (out / "report.md").read_text()
+    assert "sqp-rti:osqp" in report and "gap" in report.lower()
+
