@@ -9,6 +9,8 @@ SX so that the transcription can differentiate and generate code for it.
 
 from __future__ import annotations
 
+import hashlib
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -118,6 +120,20 @@ class OCP:
     cost_terms: Mapping[str, ca.SX] = field(default_factory=dict)
     name: str = "ocp"
     chance_constraint: ChanceConstraint | None = None
+
+    @property
+    def identifier(self) -> str:
+        """``name`` as a C identifier, for generated code and CasADi function names.
+
+        A name that is one already is kept; any other (a hyphen, a space, a non-ASCII
+        letter, a leading digit, as network names from users have) has each other
+        character replaced by ``_`` and a digest of the name appended, so two names
+        never share generated code.
+        """
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", self.name):
+            return self.name
+        digest = hashlib.sha1(self.name.encode()).hexdigest()[:8]
+        return f"ocp_{re.sub(r'[^A-Za-z0-9_]', '_', self.name)}_{digest}"
 
     def __post_init__(self) -> None:
         nx, nu = self.x.numel(), self.u.numel()

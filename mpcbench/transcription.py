@@ -211,7 +211,7 @@ class Transcription:
                         ["l"]),
         ]
         if self.compiled:
-            funs = compile_functions(funs, f"nlp_{ocp.name}")
+            funs = compile_functions(funs, f"nlp_{ocp.identifier}")
         return {fn.name().removeprefix("nlp_").removeprefix("ocp_"): fn for fn in funs}
 
     # ---------------------------------------------------------- evaluation

@@ -151,7 +151,7 @@ class CasadiNlpSolver(Backend):
 
     def _make(self, opts: dict[str, Any]) -> ca.Function:
         nlp = self.nlp
-        name = f"{self.variant}_{nlp.ocp.name}"
+        name = f"{self.variant}_{nlp.ocp.identifier}"
         base = ca.nlpsol(name, self.variant, nlp.nlp_dict(), opts)
         if not self.compiled:
             return base

@@ -75,3 +75,35 @@ def test_network_file_errors(tmp_path):
         Network.from_file(tmp_path / "missing.toml")
     with pytest.raises(ConfigError, match="unknown network preset"):
         Network.preset("3d")
+
+
+def test_names_with_hyphens_spaces_and_unicode_reach_every_generated_name(tmp_path):
+    """A network, pools and gates named as users name them (``my-canal 2``, ``A-1``,
+    ``B é``) build, compile and solve: the names that reach CasADi and generated C are
+    the OCP's C identifier, distinct for names that differ only in such characters."""
+    import tomli_w
+
+    from formulations.canal import CanalFormulation
+    from mpcbench.registry import solver
+    from mpcbench.transcription import Transcription
+
+    data = _small()
+    data["name"] = "my-canal 2"
+    data["pools"][0]["name"], data["pools"][1]["name"] = "A-1", "B é"
+    data["gates"][0]["to"] = data["gates"][1]["from"] = "A-1"
+    data["gates"][1].update(name="a-b", to="B é")
+    path = tmp_path / "net.toml"
+    path.write_text(tomli_w.dumps(data))
+    problem = CanalFormulation(str(path), settings={"N": 6}).build("1S")
+    ocp = problem.ocp
+    assert ocp.identifier.isidentifier() and ocp.identifier.isascii()
+    twin = data | {"name": "my_canal_2"}
+    (tmp_path / "twin.toml").write_text(tomli_w.dumps(twin))
+    other = CanalFormulation(str(tmp_path / "twin.toml"), settings={"N": 6}).build("1S")
+    assert other.ocp.identifier == other.ocp.name != ocp.identifier  # valid names kept
+    transcription = Transcription(ocp)
+    x0 = problem.estimator.reset(problem.plant)
+    for name in ("casadi:ipopt", "sqp-rti:osqp"):
+        backend = solver(name)
+        backend.setup(transcription, {})
+        assert backend.solve(x0, ocp.p_default, None).status.ok, name

@@ -44,7 +44,7 @@ class Continuation:
         sf = stage_functions(ocp, self.aug, transcription.integrator)
         hr = HorizonResidual(sf, self.N, self.nx, self.nu)
         riccati = riccati_functions(ocp, self.aug, transcription.integrator, opts.riccati_reg)
-        tag = f"cgmres_{variant}_{ocp.name}_N{self.N}_k{opts.k}"
+        tag = f"cgmres_{variant}_{ocp.identifier}_N{self.N}_k{opts.k}"
         graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati)
         others = [build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
                   build_residual(hr, self.nb, ocp.np_, False, "cg_rollout")]

@@ -154,5 +154,5 @@ def augmented_ocp(ocp: OCP, aug: Augmentation) -> OCP:
         horizon=ocp.horizon, N=ocp.N, state_names=ocp.state_names,
         input_names=ocp.input_names, state_groups=dict(ocp.state_groups),
         input_groups=dict(ocp.input_groups), p_default=ocp.p_default,
-        name=f"{ocp.name}_cgmres",
+        name=f"{ocp.identifier}_cgmres",
     )

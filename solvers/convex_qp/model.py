@@ -100,7 +100,7 @@ class ParametricQp:
                            ["x", "p"], ["l", "q", "H"])
         funs = [stage.map(nlp.N), term]
         if self.opts.compiled and nlp.compiled:
-            funs = compile_functions(funs, f"cqp_{ocp.name}_{nlp.integrator}")
+            funs = compile_functions(funs, f"cqp_{ocp.identifier}_{nlp.integrator}")
         self._stage, self._terminal = funs
         self._names = names
         self._diag_idx, self._blocks = hessian_blocks(H.sparsity())
