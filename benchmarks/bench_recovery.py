@@ -35,6 +35,8 @@ from pathlib import Path
 import pandas as pd
 import psutil
 
+from mpcbench.markdown import markdown_table
+
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = "solvers:fault=mpcbench.faults:FaultSolver"
 STUDY = """
@@ -81,13 +83,21 @@ def _wait(condition: Callable[[], object], limit: float = 300.0) -> object:
     return value
 
 
-def _workers(main: psutil.Process) -> list[psutil.Process]:
-    """The supervised worker processes under ``main`` (started by multiprocessing)."""
+def _spawned(procs: list[psutil.Process]) -> list[psutil.Process]:
+    """The processes among ``procs`` that multiprocessing started."""
     def started_by_multiprocessing(proc: psutil.Process) -> bool:
         with contextlib.suppress(psutil.Error):
             return "spawn_main" in " ".join(proc.cmdline())
         return False
-    return [p for p in main.children(recursive=True) if started_by_multiprocessing(p)]
+    return [p for p in procs if started_by_multiprocessing(p)]
+
+
+def _workers(main: psutil.Process, executor: str) -> list[psutil.Process]:
+    """The supervised workers that run closed loops (under Dask: below its workers)."""
+    children = _spawned(main.children())
+    if executor != "dask":
+        return children
+    return [w for dask_worker in children for w in _spawned(dask_worker.children())]
 
 
 def signal_main(executor: str, sig: signal.Signals) -> dict[str, float]:
@@ -95,7 +105,7 @@ def signal_main(executor: str, sig: signal.Signals) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         proc, _ = _start(Path(tmp), executor)
         main = psutil.Process(proc.pid)
-        _wait(lambda: _workers(main))
+        _wait(lambda: _workers(main, executor))
         time.sleep(1.0)
         everyone = main.children(recursive=True)
         sent = time.monotonic()
@@ -103,8 +113,8 @@ def signal_main(executor: str, sig: signal.Signals) -> dict[str, float]:
             os.killpg(proc.pid, sig)  # as a terminal's Ctrl-C does
         else:
             proc.send_signal(sig)
-        proc.communicate(timeout=300)
-        exited = time.monotonic() - sent
+        proc.communicate(timeout=300)  # after SIGKILL: until the workers close stderr
+        exited = time.monotonic() - sent if sig != signal.SIGKILL else float("nan")
         _, alive = psutil.wait_procs(everyone, timeout=300)
         if alive:
             raise TimeoutError(f"{len(alive)} process(es) outlived the main process")
@@ -118,11 +128,11 @@ def kill_worker(executor: str, plain_seconds: float) -> dict[str, float]:
         start = time.monotonic()
         proc, _ = _start(Path(tmp), executor, seeds=3)
         main = psutil.Process(proc.pid)
-        victim = _wait(lambda: _workers(main))[0]
+        victim = _wait(lambda: _workers(main, executor))[0]
         time.sleep(1.0)
         victim.kill()
         killed = time.monotonic()
-        fresh = _wait(lambda: [w for w in _workers(main) if w.pid != victim.pid
+        fresh = _wait(lambda: [w for w in _workers(main, executor) if w.pid != victim.pid
                                and w.create_time() > victim.create_time()])
         respawn = time.monotonic() - killed if fresh else float("nan")
         proc.communicate(timeout=600)
@@ -180,7 +190,7 @@ def main() -> None:
                      **stuck_until_failed(executor)})
         print(pd.DataFrame(rows[-6:]).to_string(index=False), flush=True)
     print()
-    print(pd.DataFrame(rows).to_markdown(index=False, floatfmt=".2f"))
+    print(markdown_table(pd.DataFrame(rows).round(2)))
 
 
 if __name__ == "__main__":

@@ -257,10 +257,17 @@ def _run_dask(todo, store, workers, address, bar, finished) -> None:
             raise ConfigError(f"dask scheduler {address!r}: {describe(exc)}") from None
         cluster = None
     else:
-        with dask.config.set({"distributed.scheduler.allowed-failures": DASK_RETRIES}):
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+        try:
+            with dask.config.set({"distributed.scheduler.allowed-failures": DASK_RETRIES}):
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+        except (RuntimeError, OSError, TimeoutError) as exc:  # e.g. a worker killed at start
+            cause = exc.__cause__ or exc.__context__
+            raise MpcbenchError(
+                f"the local Dask cluster did not start ({describe(exc)}"
+                + (f": {describe(cause)}" if cause else "") + "); no run was started, "
+                "run the study again or use --executor process") from None
         client = Client(cluster)
     try:
         root = str(store.root.resolve())

@@ -73,3 +73,25 @@ def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
     assert subprocess.run(cmd[:-4] + ["-o", str(fresh), "-q", "--no-figures"],
                           capture_output=True).returncode == 0
     _assert_same(_traces(out), _traces(fresh))
+
+
+def test_a_local_dask_cluster_that_does_not_start_is_one_line(tmp_path, monkeypatch, capsys):
+    """A Dask worker killed while the local cluster starts ("Nanny failed to start")."""
+    distributed = pytest.importorskip("dask.distributed")
+    from mpcbench.cli import main
+
+    def failing(*args, **kwargs):
+        try:
+            raise OSError("worker process killed")
+        except OSError as exc:
+            raise RuntimeError("Nanny failed to start.") from exc
+
+    monkeypatch.setattr(distributed, "LocalCluster", failing)
+    study = tmp_path / "s.toml"
+    study.write_text('name = "d"\nformulation = "tanks"\nscenarios = ["sensing"]\nseeds = 2\n'
+                     'duration = 2.0\nexecutor = "dask"\n[[solvers]]\nname = "sqp-rti:osqp"\n')
+    assert main(["run", str(study), "-o", str(tmp_path / "res"), "-q", "--no-figures"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines()
+           if line.startswith("mpcbench:") or "Traceback" in line]
+    assert len(err) == 1 and "Dask cluster did not start" in err[0], err
+    assert "Nanny failed to start" in err[0] and "worker process killed" in err[0]
