@@ -29,6 +29,7 @@ from mpcbench.errors import (
     UnknownPluginError,
     UnknownVariantError,
 )
+from mpcbench.experiment import ClosedLoop, set_up, simulate
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
@@ -45,6 +46,7 @@ __all__ = [
     "Backend",
     "BackendOptions",
     "Capabilities",
+    "ClosedLoop",
     "ChanceConstraint",
     "ConfigError",
     "Estimator",
@@ -73,5 +75,7 @@ __all__ = [
     "register",
     "run_closed_loop",
     "run_metrics",
+    "set_up",
+    "simulate",
     "solver",
 ]

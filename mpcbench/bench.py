@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from mpcbench import atomic, registry
-from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
+from mpcbench.experiment import set_up
 from mpcbench.metrics import run_metrics
 from mpcbench.openloop import PRESETS, benchmark, sample_instances
 from mpcbench.study import apply_option_assignments
@@ -51,8 +51,9 @@ PARTS = ("accuracy", "closed_loop", "timing")
 class Suite:
     name: str
     version: int
-    network: str
-    settings: dict[str, Any]
+    #: the registered formulation the suite runs, and its options
+    formulation: str
+    formulation_options: dict[str, Any]
     scenarios: tuple[str, ...]
     #: ``(name, options)`` per backend; ``None``: every installed backend's declared
     #: ``suite`` entries (:func:`mpcbench.registry.suite_solvers`)
@@ -66,7 +67,8 @@ class Suite:
 
 SUITES = {
     "default": Suite(
-        name="default", version=3, network="1d", settings={"N": 15, "regime": "binding"},
+        name="default", version=3, formulation="canal",
+        formulation_options={"network": "1d", "settings": {"N": 15, "regime": "binding"}},
         scenarios=("1S", "2SA"), closed_loop_steps=80, timing_steps=30,
     ),
 }
@@ -133,9 +135,10 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
     unknown = set(parts) - set(PARTS)
     if unknown:
         raise ConfigError(f"unknown bench part(s) {sorted(unknown)}; choose from {PARTS}")
-    form = registry.formulation("canal", network=suite.network, settings=suite.settings)
+    form = registry.formulation(suite.formulation, **suite.formulation_options)
     available = [(n, o) for n, o in suite_solvers(suite) if _available(n)]
     out: dict[str, Any] = {"suite": suite.name, "version": suite.version,
+                           "formulation": suite.formulation,
                            "parts": list(parts), "machine": _machine(),
                            "solvers": [n for n, _ in available], "metrics": {}}
     metrics: dict[str, dict[str, float]] = {n: {} for n, _ in available}
@@ -159,14 +162,11 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
             maes, viols, times = [], [], []
             around = calib.sample() if calib is not None else []
             for scenario in suite.scenarios:
-                problem = form.build(scenario)
-                tr = Transcription(problem.ocp)
-                solver = registry.solver(name)
-                solver.setup(tr, dict(opts))
+                loop = set_up(form, scenario, name, opts)
+                problem = loop.problem
                 if "closed_loop" in parts:
                     for seed in suite.seeds:
-                        trace = run_closed_loop(problem, solver, tr, seed=seed,
-                                                steps=suite.closed_loop_steps)
+                        trace = loop.run(seed=seed, steps=suite.closed_loop_steps)
                         m = run_metrics(problem.metrics, trace, problem.ocp.state_names,
                                         problem.sampling_time)
                         maes.append(m["mae_mean"])
@@ -175,8 +175,7 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
                         if progress is not None:
                             progress(1)
                 elif "timing" in parts:
-                    trace = run_closed_loop(problem, solver, tr, seed=0,
-                                            steps=suite.timing_steps)
+                    trace = loop.run(seed=0, steps=suite.timing_steps)
                     times.append(trace["solve_time"].to_numpy()[1:])
             if maes:
                 metrics[name].update(mae_mean=float(np.mean(maes)),

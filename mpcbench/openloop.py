@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mpcbench import registry
-from mpcbench.closed_loop import run_closed_loop
+from mpcbench.experiment import set_up
 from mpcbench.optimality import plan_quality, relative_gap
 from mpcbench.transcription import Transcription
 
@@ -80,11 +80,9 @@ def sample_instances(formulation: Any, scenarios: list[str], count: int, every: 
     """``count`` instances per scenario from an Ipopt closed loop of ``count*every+1`` steps."""
     out = {}
     for scenario in scenarios:
-        problem = formulation.build(scenario)
-        tr = Transcription(problem.ocp)
-        ipopt = registry.solver("casadi:ipopt")
-        ipopt.setup(tr, {})
-        trace = run_closed_loop(problem, ipopt, tr, seed=seed, steps=count * every + 1)
+        loop = set_up(formulation, scenario, "casadi:ipopt")
+        problem, tr = loop.problem, loop.transcription
+        trace = loop.run(seed=seed, steps=count * every + 1)
         cols = [f"state_{n}" for n in problem.ocp.state_names]
         states = trace[cols].to_numpy()
         picks = [every * (i + 1) for i in range(count)]

@@ -29,6 +29,7 @@ from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.diskspace import DiskFullError, disk_full, on_full_disk
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
+from mpcbench.experiment import set_up
 from mpcbench.metrics import run_metrics
 from mpcbench.pool import WorkerDiedError, run_in_worker, run_process_pool
 from mpcbench.preflight import describe, prepare
@@ -59,19 +60,15 @@ def provenance() -> dict[str, Any]:
 def _prepared(run: RunSpec):
     key = run.group_key
     if key not in _WORKER_CACHE:
-        problem = registry.formulation(run.formulation, **run.formulation_options).build(
-            run.scenario)
-        t0 = time.perf_counter()
-        transcription = Transcription(problem.ocp)
-        solver = registry.solver(run.solver)
-        solver.setup(transcription, dict(run.solver_options))
-        problem.info["setup_time"] = time.perf_counter() - t0
+        loop = set_up(run.formulation, run.scenario, run.solver, run.solver_options,
+                      run.formulation_options)
+        loop.problem.info["setup_time"] = loop.setup_time
         reference = None
         if run.reference_every and run.reference:
             reference = registry.solver(run.reference[0])
-            reference.setup(transcription, dict(run.reference[1]))
+            reference.setup(loop.transcription, dict(run.reference[1]))
         _WORKER_CACHE.clear()  # keep one prepared problem per worker
-        _WORKER_CACHE[key] = (problem, solver, transcription, reference)
+        _WORKER_CACHE[key] = (loop.problem, loop.solver, loop.transcription, reference)
     return _WORKER_CACHE[key]
 
 

@@ -104,7 +104,8 @@ def test_suite_option_overrides():
 
 
 def test_timing_part_reports_ratios_to_the_calibration_around_each_backend():
-    tiny = bench.Suite(name="tiny", version=0, network="1d", settings={"N": 5},
+    tiny = bench.Suite(name="tiny", version=0, formulation="canal",
+                       formulation_options={"network": "1d", "settings": {"N": 5}},
                        scenarios=("1S",), solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {})),
                        timing_steps=4)
     result = bench.run_suite(tiny, parts=("timing",))
