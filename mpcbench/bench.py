@@ -42,6 +42,7 @@ from mpcbench.experiment import set_up
 from mpcbench.metrics import run_metrics
 from mpcbench.openloop import PRESETS, benchmark, sample_instances
 from mpcbench.study import apply_option_assignments
+from mpcbench.trace import SOLVE_TIME
 from mpcbench.transcription import Transcription
 
 PARTS = ("accuracy", "closed_loop", "timing")
@@ -171,12 +172,12 @@ def run_suite(suite: Suite, parts: tuple[str, ...] = PARTS, progress=None) -> di
                                         problem.sampling_time)
                         maes.append(m["mae_mean"])
                         viols.append(m["violation_pct_mean"])
-                        times.append(trace["solve_time"].to_numpy()[1:])
+                        times.append(trace[SOLVE_TIME].to_numpy()[1:])
                         if progress is not None:
                             progress(1)
                 elif "timing" in parts:
                     trace = loop.run(seed=0, steps=suite.timing_steps)
-                    times.append(trace["solve_time"].to_numpy()[1:])
+                    times.append(trace[SOLVE_TIME].to_numpy()[1:])
             if maes:
                 metrics[name].update(mae_mean=float(np.mean(maes)),
                                      violation_pct_mean=float(np.mean(viols)))

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mpcbench import trace as schema
 from mpcbench.deadline import Deadlines
 from mpcbench.optimality import plan_quality, relative_gap
 from mpcbench.problem import Problem
@@ -107,9 +108,9 @@ def run_closed_loop(
     trace.attrs["truncated"] = truncated
     if trace.empty:
         return trace
-    trace["status"] = trace["status"].astype("string")
-    if "ref_status" in trace:
-        trace["ref_status"] = trace["ref_status"].astype("string")
+    trace[schema.STATUS] = trace[schema.STATUS].astype("string")
+    if schema.REFERENCE_STATUS in trace:
+        trace[schema.REFERENCE_STATUS] = trace[schema.REFERENCE_STATUS].astype("string")
     return trace
 
 
@@ -136,8 +137,8 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
     plan: Solution | None = None  # last successful plan
     plan_age = 0
     stage_cost = transcription.functions["stage_cost"]
-    x_names = [f"state_{n}" for n in ocp.state_names]
-    u_names = [f"input_{n}" for n in ocp.input_names]
+    x_names = [schema.state_column(n) for n in ocp.state_names]
+    u_names = [schema.input_column(n) for n in ocp.input_names]
     solve_time_limit = clock.solve_limit
     for k in range(steps):
         if k and clock.run_over():
@@ -164,21 +165,21 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
                 u = _safe_input(problem)
                 guess = None
         u = np.clip(u, ocp.u_lb, ocp.u_ub)
-        row: dict[str, float] = {"step": k, "time": k * dt}
+        row: dict[str, float] = {schema.STEP: k, schema.TIME: k * dt}
         row.update(plant.record())
         row.update(zip(x_names, map(float, x), strict=True))
         row.update(zip(u_names, map(float, u), strict=True))
-        row.update(
-            solve_time=float(sol.solve_time if np.isfinite(sol.solve_time) else wall),
-            iterations=int(sol.iterations),
-            status=sol.status.value,
-            fallback=not ok,
-            cost=float(sol.cost),
-            stage_cost=dt * float(stage_cost(x, u, p)),
-        )
+        row.update({
+            schema.SOLVE_TIME: float(sol.solve_time if np.isfinite(sol.solve_time) else wall),
+            schema.ITERATIONS: int(sol.iterations),
+            schema.STATUS: sol.status.value,
+            schema.FALLBACK: not ok,
+            schema.COST: float(sol.cost),
+            schema.STAGE_COST: dt * float(stage_cost(x, u, p)),
+        })
         for key, val in sol.extras.items():
             if isinstance(val, (int, float, np.floating)):
-                row[f"extra_{key}"] = float(val)
+                row[schema.extra_column(key)] = float(val)
         if reference is not None and reference_every and k % reference_every == 0:
             row.update(_optimality(transcription, reference, sol, x, p, clock))
         rows.append(row)
@@ -188,7 +189,7 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
             progress(k + 1)
         if not np.all(np.isfinite(x)):
             # the estimate itself broke: stop the run, keep what was recorded
-            rows[-1]["status"] = Status.NUMERICAL_ERROR.value
+            rows[-1][schema.STATUS] = Status.NUMERICAL_ERROR.value
             break
     return False
 
@@ -201,12 +202,12 @@ def _optimality(transcription: Transcription, reference: Solver, sol: Solution,
     if cut:
         ref = Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT)
     mine = plan_quality(transcription, sol, x, p)
-    out: dict[str, float | str] = {"ref_status": ref.status.value}
-    out.update(mine.as_dict("opt_"))
+    out: dict[str, float | str] = {schema.REFERENCE_STATUS: ref.status.value}
+    out.update(mine.as_dict(schema.OPTIMALITY))
     if ref.ok:
         best = plan_quality(transcription, ref, x, p).cost
-        out["opt_cost_gap"] = relative_gap(mine.cost, best)
+        out[schema.OPTIMALITY + "cost_gap"] = relative_gap(mine.cost, best)
     else:
-        out["opt_cost_gap"] = float("nan")
+        out[schema.OPTIMALITY + "cost_gap"] = float("nan")
     return out
 

@@ -12,9 +12,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mpcbench import trace as schema  # noqa: E402
 from mpcbench.calibration import calibration_table, with_settings  # noqa: E402
-from mpcbench.metrics import state_columns, true_columns  # noqa: E402
 from mpcbench.results import ResultsStore  # noqa: E402
+from mpcbench.trace import state_columns, true_columns  # noqa: E402
 
 
 def _save(fig, out: Path) -> Path:
@@ -42,12 +43,13 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     """Robot positions, true and estimated levels, variances, inputs and solve time."""
     meta = store.meta(run_id)
     tr = store.trace(run_id)
-    t = tr["time"].to_numpy()
+    t = tr[schema.TIME].to_numpy()
     names = meta["output_names"]
     groups = meta.get("state_groups", {})
     snames = meta["state_names"]
     ref, upper = np.array(meta["reference"]), np.array(meta["upper"])
-    has_F = "extra_F_norm" in tr
+    F_norm = schema.extra_column("F_norm")
+    has_F = F_norm in tr
     panels = ["robots", "levels", "variances", "velocity", "flows", "timing"] + (
         ["F"] if has_F else [])
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.1 * len(panels)), sharex=True)
@@ -56,7 +58,7 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     robot_cols = state_columns(snames, groups.get("robot_position", []))
     if robot_cols:
         for c in robot_cols:
-            ax["robots"].plot(t, tr[c], label=c.removeprefix("state_"))
+            ax["robots"].plot(t, tr[c], label=schema.label(c))
         ax["robots"].legend(loc="upper right", fontsize=7, ncol=4)
     else:
         ax["robots"].text(0.5, 0.5, "no robot", ha="center", va="center",
@@ -70,26 +72,29 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
             ax["levels"].plot(t, tr[means[i]], color=colors[i], lw=0.6, ls=":")
         if i < len(variances):
             ax["variances"].plot(t, tr[variances[i]], color=colors[i], lw=0.8, label=n)
-    ax["levels"].axhline(ref.mean(), color="green", ls="--", lw=1, label="reference")
-    ax["levels"].axhline(upper.mean(), color="red", ls="--", lw=1, label="limit")
+    for i in range(len(names)):  # each output's own reference and limit
+        ax["levels"].axhline(ref[i], color=colors[i], ls="--", lw=0.6)
+        ax["levels"].axhline(upper[i], color=colors[i], ls="-.", lw=1.0)
+    ax["levels"].plot([], [], color="grey", ls="--", lw=0.6, label="reference")
+    ax["levels"].plot([], [], color="grey", ls="-.", lw=1.0, label="limit")
     ax["levels"].set_ylabel("level (true —,\nestimate ···)")
     # legend outside the data: the levels fill the panel
     ax["levels"].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7,
                         frameon=False)
     ax["variances"].set_ylabel("predicted\nvariance")
     ax["variances"].set_yscale("log")
-    for c in [c for c in tr.columns if c.startswith("input_robot")]:
-        ax["velocity"].plot(t, tr[c], lw=0.8, label=c.removeprefix("input_"))
+    velocity_cols, process_cols, process_label = _input_columns(meta, tr)
+    for c in velocity_cols:
+        ax["velocity"].plot(t, tr[c], lw=0.8, label=schema.label(c))
     ax["velocity"].set_ylabel("robot velocity")
-    flow_cols = [c for c in tr.columns if c.startswith("input_flow")]
-    for c in flow_cols:
-        ax["flows"].plot(t, tr[c], lw=0.8, label=c.removeprefix("input_flow_"))
-    ax["flows"].set_ylabel("gate flow")
+    for c in process_cols:
+        ax["flows"].plot(t, tr[c], lw=0.8, label=schema.label(c))
+    ax["flows"].set_ylabel(process_label)
     ax["flows"].legend(loc="upper right", fontsize=6, ncol=5)
-    ax["timing"].semilogy(t, 1e3 * tr["solve_time"], lw=0.6)
-    fails = tr["fallback"].to_numpy(dtype=bool)
+    ax["timing"].semilogy(t, 1e3 * tr[schema.SOLVE_TIME], lw=0.6)
+    fails = tr[schema.FALLBACK].to_numpy(dtype=bool)
     if fails.any():
-        ax["timing"].plot(t[fails], 1e3 * tr["solve_time"][fails], "rx", ms=4,
+        ax["timing"].plot(t[fails], 1e3 * tr[schema.SOLVE_TIME][fails], "rx", ms=4,
                           label="failed (fallback)")
         ax["timing"].legend(loc="upper right", fontsize=7)
     ax["timing"].set_ylabel("solve time [ms]")
@@ -97,13 +102,31 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     ax["timing"].yaxis.set_major_formatter(mticker.FormatStrFormatter("%g"))
     ax["timing"].yaxis.set_minor_formatter(mticker.NullFormatter())
     if has_F:
-        ax["F"].semilogy(t, tr["extra_F_norm"], lw=0.6)
+        ax["F"].semilogy(t, tr[F_norm], lw=0.6)
         ax["F"].set_ylabel("‖F‖")
     axes[-1].set_xlabel("time [s]")
     cfg = meta["config"]
     fig.suptitle(f"{cfg['formulation']} {cfg['formulation_options'].get('network', '')} "
                  f"{cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
     return _save(fig, out_dir / _file_name("run", cfg))
+
+
+def _input_columns(meta: dict, tr) -> tuple[list[str], list[str], str]:
+    """Robot-velocity columns, the process inputs' columns and their axis label.
+
+    From the run's input groups (``robot_velocity`` and the process's own group, whose
+    name labels the axis); runs recorded without groups fall back to the column names.
+    """
+    names, groups = meta["input_names"], meta.get("input_groups")
+    if groups is None:
+        inputs = schema.columns_with(schema.INPUT, tr)
+        velocity = [c for c in inputs if c.startswith(schema.input_column("robot"))]
+        return velocity, [c for c in inputs if c not in velocity], "inputs"
+    velocity = [schema.input_column(names[i]) for i in groups.get("robot_velocity", [])]
+    others = {g: idx for g, idx in groups.items() if g != "robot_velocity"}
+    process = [schema.input_column(names[i]) for idx in others.values() for i in idx]
+    label = ", ".join(g.replace("_", " ") for g in others) or "inputs"
+    return velocity, process, label
 
 
 def _state_columns(meta: dict, group: str) -> list[str]:
@@ -121,7 +144,7 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
     groups, snames = meta.get("state_groups", {}), meta["state_names"]
     robot_cols = state_columns(snames, groups.get("robot_position", []))
     n_steps = min(len(t) for t in traces)
-    t = traces[0]["time"].to_numpy()[:n_steps]
+    t = traces[0][schema.TIME].to_numpy()[:n_steps]
     rows = len(names) + (1 if robot_cols else 0)
     fig, axes = plt.subplots(rows, 1, figsize=(10, 1.5 * rows + 0.8), sharex=True)
     axes = np.atleast_1d(axes)
@@ -141,7 +164,7 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
         ax.set_ylabel(n, rotation=0, labelpad=14)
     if robot_cols:
         for j, c in enumerate(robot_cols):
-            band(axes[-1], c, f"C{j}", c.removeprefix("state_"))
+            band(axes[-1], c, f"C{j}", schema.label(c))
         axes[-1].set_ylabel("robots")
         axes[-1].legend(loc="upper right", fontsize=6, ncol=4)
     axes[0].legend(loc="lower left", fontsize=7, ncol=2)
@@ -170,9 +193,9 @@ def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path 
     for i, name in enumerate(meta["output_names"]):
         ax.annotate(name, pos[i], ha="center", va="center", color="white", fontsize=7,
                     fontweight="bold", zorder=8)
-    t = tr["time"].to_numpy()
+    t = tr[schema.TIME].to_numpy()
     for j in range(len(idx) // 2):
-        xy = tr[[f"state_{snames[idx[2 * j]]}", f"state_{snames[idx[2 * j + 1]]}"]].to_numpy()
+        xy = tr[state_columns(snames, idx[2 * j: 2 * j + 2])].to_numpy()
         ax.plot(*xy.T, lw=0.6, color=f"C{j + 1}", alpha=0.6, zorder=4)
         sc = ax.scatter(*xy.T, c=t, s=2, cmap="viridis", zorder=5)
         ax.plot(*xy[0], marker="o", color=f"C{j + 1}", ms=7, zorder=6, label=f"robot {j + 1} start")

@@ -36,8 +36,10 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from mpcbench import trace as schema
 from mpcbench.ocp import ChanceConstraint
 from mpcbench.problem import MetricSpec
+from mpcbench.trace import state_columns, true_columns
 
 #: ``Π p_i − θ`` below this counts as the chance constraint acting
 ACTIVE_MARGIN = 0.05
@@ -46,22 +48,6 @@ ACTIVE_MARGIN = 0.05
 def output_columns(spec: MetricSpec, trace: pd.DataFrame) -> list[str]:
     """Trace columns holding the true outputs, in ``spec.names`` order."""
     return true_columns(spec.names, trace)
-
-
-def state_columns(state_names: Sequence[str], indices: Sequence[int]) -> list[str]:
-    """Trace columns ``state_<name>`` of the controller states at ``indices`` (a state group)."""
-    return [f"state_{state_names[i]}" for i in indices]
-
-
-def true_columns(names: Sequence[str], trace: pd.DataFrame) -> list[str]:
-    """Trace columns ``true_<kind>_<name>`` holding the true outputs, in ``names`` order."""
-    cols = []
-    for name in names:
-        matches = [c for c in trace.columns if c.startswith("true_") and c.endswith(f"_{name}")]
-        if len(matches) != 1:
-            raise KeyError(f"trace has no unique true-value column for output {name!r}")
-        cols.append(matches[0])
-    return cols
 
 
 def limit_metrics(spec: MetricSpec, values: np.ndarray) -> dict[str, float]:
@@ -107,11 +93,11 @@ def chance_metrics(chance: ChanceConstraint, names: Sequence[str], trace: pd.Dat
 
 def assisted_metrics(trace: pd.DataFrame) -> dict[str, float]:
     """Steps whose plan another solver made, and the share of solve time they took."""
-    if "extra_assisted" not in trace:
+    if schema.extra_column("assisted") not in trace:
         return {"assisted_steps": 0, "assisted_time_share": 0.0}
-    helped = trace["extra_assisted"].fillna(0.0).to_numpy() > 0
-    spent = trace.get("extra_assisted_time", pd.Series(0.0, index=trace.index))
-    total = float(trace["solve_time"].sum())
+    helped = trace[schema.extra_column("assisted")].fillna(0.0).to_numpy() > 0
+    spent = trace.get(schema.extra_column("assisted_time"), pd.Series(0.0, index=trace.index))
+    total = float(trace[schema.SOLVE_TIME].sum())
     share = float(spent.fillna(0.0).sum()) / total if total > 0 else 0.0
     return {"assisted_steps": int(np.sum(helped)), "assisted_time_share": min(share, 1.0)}
 
@@ -135,14 +121,14 @@ def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, .
         pos = trace[cols].to_numpy()
         travel += float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     out["robot_travel"] = travel
-    st = trace["solve_time"].to_numpy()
+    st = trace[schema.SOLVE_TIME].to_numpy()
     out["solve_time_p50"] = float(np.percentile(st, 50))
     out["solve_time_p95"] = float(np.percentile(st, 95))
     out["solve_time_max"] = float(np.max(st))
     out["deadline_misses"] = int(np.sum(st > sampling_time))
     out["iterations_p50"] = float(np.median(trace["iterations"]))
-    out["failures"] = int(trace["fallback"].sum())
-    out["success_rate"] = float(1.0 - trace["fallback"].mean())
+    out["failures"] = int(trace[schema.FALLBACK].sum())
+    out["success_rate"] = float(1.0 - trace[schema.FALLBACK].mean())
     out["steps"] = int(len(trace))
     out["closed_loop_cost"] = float(trace["stage_cost"].sum())
     if "opt_cost_gap" in trace:  # optimality along the closed loop (reference checks)

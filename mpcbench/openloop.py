@@ -29,6 +29,7 @@ import pandas as pd
 from mpcbench import registry
 from mpcbench.experiment import set_up
 from mpcbench.optimality import plan_quality, relative_gap
+from mpcbench.trace import state_column
 from mpcbench.transcription import Transcription
 
 SHIFT = 1e-3  # s, shift of the shifted geometric mean
@@ -83,7 +84,7 @@ def sample_instances(formulation: Any, scenarios: list[str], count: int, every: 
         loop = set_up(formulation, scenario, "casadi:ipopt")
         problem, tr = loop.problem, loop.transcription
         trace = loop.run(seed=seed, steps=count * every + 1)
-        cols = [f"state_{n}" for n in problem.ocp.state_names]
+        cols = [state_column(n) for n in problem.ocp.state_names]
         states = trace[cols].to_numpy()
         picks = [every * (i + 1) for i in range(count)]
         out[scenario] = (problem, tr, [Instance(scenario, k, states[k - 1], states[k])

@@ -35,6 +35,7 @@ from mpcbench.sections import (
     ranking_section,
     regime_and_theta,
 )
+from mpcbench.trace import SOLVE_TIME
 
 
 def _network_of(row: pd.Series) -> str:
@@ -315,7 +316,7 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
         made.append(figures.robot_paths_figure(store, ids[0], fig_dir))
         lines.append(f"### {scenario} — {solver}\n")
         lines += [f"![{p.stem}](figures/{p.name})\n" for p in made if p is not None]
-        times.setdefault(solver, []).extend(store.trace(r)["solve_time"].to_numpy()
+        times.setdefault(solver, []).extend(store.trace(r)[SOLVE_TIME].to_numpy()
                                             for r in ids)
     path = figures.solve_time_figure({k: np.concatenate(v) for k, v in times.items()}, fig_dir)
     lines.append(f"### Solve time per step\n\n![solve times](figures/{path.name})\n")

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from formulations.sensing.model import Drift, SensingModel
+from mpcbench.trace import true_column
 
 
 def as_vector(value) -> np.ndarray:
@@ -60,7 +61,7 @@ class SensingPlant:
         self.robot_hi = np.tile(spec.robot_hi, model.n_r)
         self.n_robot = self.robot0.size
         self.n_inputs = model.n_u
-        self.columns = [f"true_{spec.kind}_{o}" for o in spec.outputs]
+        self.columns = [true_column(spec.kind, o) for o in spec.outputs]
         self.reset(np.random.default_rng(0))
 
     def reset(self, rng: np.random.Generator) -> None:
