@@ -81,13 +81,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(skip.line, file=sys.stderr)
     store = ResultsStore(output)
     with folder_lock(output, wait=args.wait):
-        print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
+        if not args.quiet:
+            print(f"study {study.name!r}: {len(runs)} run(s) -> {output}", file=sys.stderr)
         outcome = execute(runs, store, executor=study.executor, workers=study.workers,
                           show_progress=not args.quiet, address=study.address)
         if outcome.finished:
             with on_full_disk(output):
                 write_report(output, figures=not args.no_figures)
-            print(tables_markdown(store))
+            if not args.quiet:
+                print(tables_markdown(store))
             print(f"results: {output / 'runs'}  report: {output / 'report.md'}",
                   file=sys.stderr)
     skipped = sum(len(skip.run_ids) for skip in skips)
@@ -148,7 +150,8 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     solvers = [(s.name, s.display, dict(s.options)) for s in study.solvers if s.display in kept]
     form = build_formulation(study.formulation, study.formulation_options)
     output.mkdir(parents=True, exist_ok=True)
-    print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
+    if not args.quiet:
+        print(f"sampling {spec.instances} instance(s) per scenario ...", file=sys.stderr)
     test_set = openloop.sample_instances(form, study.scenarios, spec.instances, spec.every,
                                          spec.seed)
     total = 2 * len(solvers) * sum(len(v[2]) for v in test_set.values())
@@ -168,7 +171,7 @@ def _cmd_openloop(args: argparse.Namespace) -> int:
     fig = performance_profile_figure(df, output, preset.time_limit)
     text += f"\n![performance profile]({fig.name})\n"
     atomic.write_text(output / "openloop.md", text)
-    print(text)
+    _show(text, output / "openloop.md", args.quiet)
     return 0
 
 
@@ -200,7 +203,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     atomic.write_text(out / "bench.md", text)
     if args.save_baseline:
         bench.save(result, args.save_baseline)
-    print(text)
+    _show(text, out / "bench.md", args.quiet)
     return code
 
 
@@ -257,8 +260,16 @@ def _cmd_report(args: argparse.Namespace) -> int:
     with folder_lock(root, wait=args.wait, shared=True):  # never a study's half-way state
         text = write_report(root, figures=not args.no_figures, allow_mixed=args.allow_mixed,
                             reference=args.reference)
-    print(text)
+    _show(text, root / "report.md", args.quiet)
     return 0
+
+
+def _show(text: str, path: Path, quiet: bool) -> None:
+    """The command's Markdown on stdout, or with ``--quiet`` only where it was written."""
+    if quiet:
+        print(f"report: {path}", file=sys.stderr)
+    else:
+        print(text)
 
 
 def _positive_int(text: str) -> int:
@@ -301,7 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="if another study holds the results folder, wait for it to finish "
                      "(default: exit 2)")
     run.add_argument("--no-figures", action="store_true", help="skip figures in the report")
-    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    quiet = "print nothing but errors and the paths of what was written"
+    run.add_argument("--quiet", "-q", action="store_true", help=quiet)
     run.set_defaults(func=_cmd_run)
     lst = sub.add_parser("list", help="formulations, scenarios and solvers on this machine",
                          description="A solver is listed as available when it sets up and "
@@ -320,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     ol.add_argument("--output", "-o", help="output folder")
     ol.add_argument("--force", action="store_true",
                     help="use a prediction horizon above the size limit")
-    ol.add_argument("--quiet", "-q", action="store_true")
+    ol.add_argument("--quiet", "-q", action="store_true", help=quiet)
     ol.set_defaults(func=_cmd_openloop)
     be = sub.add_parser("bench", help="accuracy/closed-loop/timing regression suite")
     be.add_argument("suite", nargs="?", default="default")
@@ -333,11 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--enforce-timing", action="store_true",
                     help="timing regressions fail too (default: reported only)")
     be.add_argument("--output", "-o", default="results/bench")
-    be.add_argument("--quiet", "-q", action="store_true")
+    be.add_argument("--quiet", "-q", action="store_true", help=quiet)
     be.set_defaults(func=_cmd_bench)
     rep = sub.add_parser("report", help="write report.md and figures for a results folder")
     rep.add_argument("results", help="results folder")
     rep.add_argument("--no-figures", action="store_true")
+    rep.add_argument("--quiet", "-q", action="store_true", help=quiet)
     rep.add_argument("--wait", action="store_true",
                      help="if a study is writing the folder, wait for it to finish "
                      "(default: exit 2)")

@@ -30,7 +30,7 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     study = tmp_path / "tiny.toml"
     study.write_text(TINY)
     out = tmp_path / "res"
-    assert main(["run", str(study), "-o", str(out), "-q"]) == 0
+    assert main(["run", str(study), "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "Mean constraint violations [%] per pool" in printed
     assert "| casadi:ipopt | none | 2 |" in printed
@@ -44,6 +44,12 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
     assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == mtimes
+    quiet = capsys.readouterr()  # -q: nothing but the paths of what was written
+    assert quiet.out == "" and quiet.err.strip().splitlines() == [
+        f"results: {out / 'runs'}  report: {out / 'report.md'}"]
+    assert main(["report", str(out), "--no-figures", "-q"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.out == "" and quiet.err.strip() == f"report: {out / 'report.md'}"
 
 
 @pytest.mark.parametrize("formulation, scenario", [("tanks", "sensing"), ("field", "1drone")])
