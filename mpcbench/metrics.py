@@ -121,25 +121,47 @@ def run_metrics(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, .
         pos = trace[cols].to_numpy()
         travel += float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1)))
     out["robot_travel"] = travel
-    st = trace[schema.SOLVE_TIME].to_numpy()
-    out["solve_time_p50"] = float(np.percentile(st, 50))
-    out["solve_time_p95"] = float(np.percentile(st, 95))
-    out["solve_time_max"] = float(np.max(st))
-    out["deadline_misses"] = int(np.sum(st > sampling_time))
-    out["iterations_p50"] = float(np.median(trace["iterations"]))
-    out["failures"] = int(trace[schema.FALLBACK].sum())
-    out["success_rate"] = float(1.0 - trace[schema.FALLBACK].mean())
+    out.update(timing_metrics(trace[schema.SOLVE_TIME].to_numpy(), sampling_time))
+    out["iterations_p50"] = float(np.median(trace[schema.ITERATIONS]))
+    fallback = trace[schema.FALLBACK].to_numpy(dtype=bool)
+    out["failures"] = int(fallback.sum())
+    out["success_rate"] = float(1.0 - fallback.mean())
+    out["fallback_longest"] = longest_stretch(fallback)
     out["steps"] = int(len(trace))
-    out["closed_loop_cost"] = float(trace["stage_cost"].sum())
-    if "opt_cost_gap" in trace:  # optimality along the closed loop (reference checks)
-        checked = trace.dropna(subset=["opt_cost"])
+    out["closed_loop_cost"] = float(trace[schema.STAGE_COST].sum())
+    opt = schema.OPTIMALITY
+    if opt + "cost_gap" in trace:  # optimality along the closed loop (reference checks)
+        checked = trace.dropna(subset=[opt + "cost"])
         out["opt_checks"] = int(len(checked))
-        out["opt_cost_gap_p50"] = float(np.nanmedian(checked["opt_cost_gap"]))
-        out["opt_cost_gap_max"] = float(np.nanmax(checked["opt_cost_gap"]))
-        out["opt_violation_max"] = float(checked["opt_violation"].max())
-        kkt = checked[["opt_kkt_stationarity", "opt_kkt_complementarity"]].max(axis=1)
+        out["opt_cost_gap_p50"] = float(np.nanmedian(checked[opt + "cost_gap"]))
+        out["opt_cost_gap_max"] = float(np.nanmax(checked[opt + "cost_gap"]))
+        out["opt_violation_max"] = float(checked[opt + "violation"].max())
+        kkt = checked[[opt + "kkt_stationarity", opt + "kkt_complementarity"]].max(axis=1)
         out["opt_kkt_p50"] = float(kkt.median())
     return out
+
+
+def timing_metrics(solve_times: np.ndarray, sampling_time: float) -> dict[str, float]:
+    """Steady-state solve-time statistics, and the first solve apart.
+
+    The first solve of a run carries one-time costs (code generation, an initial
+    solve from scratch) that would dominate the maximum; ``first_solve_time`` keeps
+    it, the percentiles, the maximum and the deadline misses describe the others
+    (all of them in a one-step run).
+    """
+    steady = solve_times[1:] if len(solve_times) > 1 else solve_times
+    return {"first_solve_time": float(solve_times[0]),
+            "solve_time_p50": float(np.percentile(steady, 50)),
+            "solve_time_p95": float(np.percentile(steady, 95)),
+            "solve_time_max": float(np.max(steady)),
+            "deadline_misses": int(np.sum(steady > sampling_time))}
+
+
+def longest_stretch(flags: np.ndarray) -> int:
+    """The largest number of consecutive ``True`` in ``flags``."""
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return int((ends - starts).max()) if len(starts) else 0
 
 
 def pools_visited(spec: MetricSpec, trace: pd.DataFrame, state_names: tuple[str, ...],

@@ -96,6 +96,7 @@ def execute_run(run: RunSpec, store_root: str,
                           problem.sampling_time, chance=problem.ocp.chance_constraint,
                           state_groups=problem.ocp.state_groups)
     metrics["wall_time"] = wall
+    metrics["setup_time"] = float(problem.info.get("setup_time", float("nan")))
     metrics["truncated"] = bool(trace.attrs.get("truncated", False))
     meta = {"config": run.config, "inputs": run.inputs, "metrics": metrics,
             "provenance": provenance(),

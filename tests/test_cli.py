@@ -34,6 +34,7 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "Mean constraint violations [%] per pool" in printed
     assert "| casadi:ipopt | none | 2 |" in printed
+    assert all(col in printed for col in ("fallback_longest", "setup_s", "first_solve_ms"))
     store = ResultsStore(out)
     assert len(store.run_ids()) == 4
     trace = store.trace(store.run_ids()[0])

@@ -112,3 +112,23 @@ def test_assisted_steps_and_time_share():
     plain = run_metrics(SPEC, trace.drop(columns=["extra_assisted", "extra_assisted_time"]),
                         STATE_NAMES, 1.0)
     assert plain["assisted_steps"] == 0 and plain["assisted_time_share"] == 0.0
+
+
+def test_the_first_solve_is_kept_apart_from_the_steady_state_timing():
+    from mpcbench.metrics import timing_metrics
+
+    times = np.array([9.0, 0.01, 0.03, 0.02, 2.5])
+    m = timing_metrics(times, sampling_time=1.0)
+    assert m["first_solve_time"] == 9.0 and m["solve_time_max"] == 2.5
+    assert m["solve_time_p50"] == pytest.approx(0.025) and m["deadline_misses"] == 1
+    one = timing_metrics(np.array([0.4]), sampling_time=1.0)
+    assert one["first_solve_time"] == one["solve_time_max"] == 0.4
+
+
+@pytest.mark.parametrize("flags, longest", [
+    ([], 0), ([0, 0, 0], 0), ([1], 1), ([1, 1, 0, 1], 2), ([0, 1, 1, 1, 0, 1, 1], 3),
+    ([1, 1, 1, 1], 4)])
+def test_the_longest_fallback_stretch(flags, longest):
+    from mpcbench.metrics import longest_stretch
+
+    assert longest_stretch(np.array(flags, dtype=bool)) == longest
