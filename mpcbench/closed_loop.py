@@ -12,7 +12,8 @@ Per step ``k`` (see ``docs/architecture.md``, data flow)::
 **Fallback.** When a solve fails (any non-ok :class:`~mpcbench.solution.Status`),
 the loop applies the first input of the last successful plan shifted by the
 number of steps since it was computed (its tail repeated when exhausted); with
-no successful plan yet it applies the input bounds' point nearest zero. Each such
+no successful plan yet it applies the formulation's ``Problem.safe_input`` (by
+default the input bounds' point nearest zero). Each such
 step is counted in the trace column ``fallback``.
 
 **Time limits** (:mod:`mpcbench.deadline`). A solve still running at its
@@ -49,8 +50,11 @@ class RunResult:
 
 
 def _safe_input(problem: Problem) -> np.ndarray:
+    """The formulation's :attr:`~mpcbench.problem.Problem.safe_input`, else the point of
+    the input bounds nearest zero; within the bounds."""
     ocp = problem.ocp
-    return np.clip(np.zeros(ocp.nu), ocp.u_lb, ocp.u_ub)
+    safe = problem.safe_input if problem.safe_input is not None else np.zeros(ocp.nu)
+    return np.clip(safe, ocp.u_lb, ocp.u_ub)
 
 
 def run_closed_loop(

@@ -89,8 +89,19 @@ class Problem:
     sampling_time: float
     duration: float
     info: dict[str, Any] = field(default_factory=dict)
+    #: the input applied while no plan exists yet (the first solves failed): e.g. a
+    #: process's safe operating point. Default ``None``: the point of the input bounds
+    #: nearest zero. Clipped to the bounds when applied.
+    safe_input: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        if self.safe_input is not None:
+            safe = np.asarray(self.safe_input, dtype=float)
+            if safe.shape != (self.ocp.nu,) or not np.all(np.isfinite(safe)):
+                raise FormulationError(
+                    f"{self.formulation} {self.scenario}: safe_input must be {self.ocp.nu} "
+                    f"finite numbers (one per input), got {self.safe_input!r}")
+            self.safe_input = safe
         if not math.isclose(self.sampling_time, self.ocp.dt, rel_tol=1e-9):
             raise FormulationError(
                 f"{self.formulation} {self.scenario}: sampling time {self.sampling_time} s "

@@ -77,3 +77,29 @@ def test_metrics_of_a_trace(small_1s, ipopt):
     seen = pools_visited(problem.metrics, trace, problem.ocp.state_names,
                          np.array([[1.25], [-10.0]]), radius=0.5)
     assert seen == [True, False]
+
+
+def test_before_any_plan_the_loop_applies_the_formulations_safe_input(small_1s):
+    """A backend that never succeeds: every step runs on the declared safe input (clipped
+    to the bounds); without one, on the bounds' point nearest zero."""
+    import dataclasses
+
+    from mpcbench import registry
+    from mpcbench.errors import FormulationError
+
+    problem, transcription = small_1s
+    ocp = problem.ocp
+    safe = np.clip(0.5 * (ocp.u_lb + ocp.u_ub), -1e3, 1e3)
+    safe[0] = ocp.u_ub[0] + 1.0  # beyond its bound: applied at the bound
+    failing = registry.solver("fault:fail")
+    failing.setup(transcription, {})
+    for declared, expected in ((safe, np.clip(safe, ocp.u_lb, ocp.u_ub)),
+                               (None, np.clip(np.zeros(ocp.nu), ocp.u_lb, ocp.u_ub))):
+        trace = run_closed_loop(dataclasses.replace(problem, safe_input=declared), failing,
+                                transcription, seed=0, steps=3)
+        applied = trace[[f"input_{n}" for n in ocp.input_names]].to_numpy()
+        assert trace["fallback"].all()
+        np.testing.assert_array_equal(applied, np.tile(expected, (3, 1)))
+    for bad in (np.zeros(ocp.nu + 1), np.full(ocp.nu, np.nan)):
+        with pytest.raises(FormulationError, match="safe_input must be"):
+            dataclasses.replace(problem, safe_input=bad)
