@@ -390,7 +390,27 @@ def load_study(path: str | Path) -> StudySpec:
         raise ConfigError(f"study file {path}: cannot read it ({exc.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML ({one_line(exc)})") from None
+    if isinstance(data.get("formulation_options"), dict):
+        data["formulation_options"] = _files_beside(data["formulation_options"], path.parent)
     return parse_study(data, source=str(path))
+
+
+def _files_beside(value: Any, folder: Path) -> Any:
+    """``value`` with each relative path that names a file in ``folder`` (a network
+    file beside the study, at any depth of the formulation options) made absolute: a
+    study's files are found from the study, wherever it is run from."""
+    if isinstance(value, dict):
+        return {k: _files_beside(v, folder) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_files_beside(v, folder) for v in value]
+    if isinstance(value, str) and value:
+        try:
+            beside = folder / value
+            if not Path(value).is_absolute() and beside.is_file():
+                return str(beside.resolve())
+        except (OSError, ValueError):  # a name too long, a NUL byte: not a file
+            pass
+    return value
 
 
 def builtin_study(name: str = "quick") -> StudySpec:

@@ -74,3 +74,29 @@ def test_the_solver_comparison_configuration_runs_and_reports_on_a_tiny_case(tmp
     report = (out / "report.md").read_text()
     assert "sqp-rti:osqp" in report and "gap" in report.lower()
 
+
+
+def test_a_relative_file_in_a_study_is_found_beside_the_study(tmp_path, monkeypatch):
+    import tomli_w
+
+    folder = tmp_path / "project"
+    folder.mkdir()
+    network = {"name": "n", "dimension": 1, "robot_starts": [[0.0, 0.0]],
+               "pools": [{"name": "A", "position": [0.0, 0.0]}],
+               "gates": [{"name": "in", "from": "outside", "to": "A"}]}
+    (folder / "net.toml").write_text(tomli_w.dumps(network))
+    (folder / "s.toml").write_text(
+        'name = "s"\nformulation = "canal"\nscenarios = ["1S"]\n'
+        '[formulation_options]\nnetwork = "net.toml"\nsettings = { N = 6 }\n'
+        '[[solvers]]\nname = "casadi:ipopt"\n')
+    (folder / "p.toml").write_text(
+        'name = "p"\nformulation = "canal"\nscenarios = ["1S"]\n'
+        '[formulation_options]\nnetwork = "1d"\n[[solvers]]\nname = "casadi:ipopt"\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    study = load_study(Path("..") / "project" / "s.toml")
+    beside = str((folder / "net.toml").resolve())
+    assert study.formulation_options["network"] == beside
+    assert {r.formulation_options["network"] for r in expand(study)} == {beside}
+    assert load_study(folder / "p.toml").formulation_options["network"] == "1d"  # a preset
