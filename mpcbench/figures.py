@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from mpcbench import trace as schema  # noqa: E402
 from mpcbench.calibration import calibration_table, with_settings  # noqa: E402
+from mpcbench.presentation import presentation_of  # noqa: E402
 from mpcbench.results import ResultsStore  # noqa: E402
 from mpcbench.trace import state_columns, true_columns  # noqa: E402
 
@@ -40,7 +41,8 @@ def _file_name(kind: str, cfg: dict, seed: bool = True) -> str:
 
 
 def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
-    """Robot positions, true and estimated levels, variances, inputs and solve time."""
+    """Robot positions, true and estimated outputs with each one's reference and limit,
+    variances, inputs and solve time, labelled in the formulation's words."""
     meta = store.meta(run_id)
     tr = store.trace(run_id)
     t = tr[schema.TIME].to_numpy()
@@ -77,7 +79,9 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
         ax["levels"].axhline(upper[i], color=colors[i], ls="-.", lw=1.0)
     ax["levels"].plot([], [], color="grey", ls="--", lw=0.6, label="reference")
     ax["levels"].plot([], [], color="grey", ls="-.", lw=1.0, label="limit")
-    ax["levels"].set_ylabel("level (true —,\nestimate ···)")
+    words = presentation_of(meta["config"]["formulation"],
+                            meta["config"].get("formulation_options"))
+    ax["levels"].set_ylabel(f"{words.quantity_with_unit} (true —,\nestimate ···)")
     # legend outside the data: the levels fill the panel
     ax["levels"].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7,
                         frameon=False)

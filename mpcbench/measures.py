@@ -20,10 +20,10 @@ DERIVED = {"worst_violation_pct": ("violation_pct", "max"),
 
 #: the measures of the paired comparison, column -> label (lower is better for each)
 COMPARED = {
-    "worst_violation_pct": "worst-pool violation [%]",
+    "worst_violation_pct": "worst-{output} violation [%]",
     "joint_violation_pct": "joint violation [%]",
     "exceedance_mean": "mean exceedance",
-    "mae_mean": "MAE (mean over pools)",
+    "mae_mean": "MAE (mean over {outputs})",
     "closed_loop_cost": "closed-loop cost",
 }
 

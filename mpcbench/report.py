@@ -1,7 +1,9 @@
 """Reports from a results folder: Markdown tables shaped like Tables 5.1/5.2, figures.
 
 ``write_report(results_dir)`` writes ``report.md`` and ``figures/*.png`` into the
-results folder and returns the Markdown text. Per network and θ: per-pool tables of
+results folder and returns the Markdown text, in the words the runs' formulation
+gives (:mod:`mpcbench.presentation`: a canal's sections are its networks, its outputs
+pools). Per case (formulation or network) and θ: per-output tables of
 every violation measure the runs have and of MAE, beside the published numbers the
 formulation offers (``reference_tables()``, e.g. the canal's thesis tables); the
 chance-constraint measures, paired differences against a reference backend and a
@@ -25,6 +27,7 @@ from mpcbench.inputs import with_files_as
 from mpcbench.markdown import markdown_table as _markdown
 from mpcbench.measures import pool_columns, with_derived
 from mpcbench.paired import choose_reference, solver_labels
+from mpcbench.presentation import Presentation, presentation_of
 from mpcbench.problem import ReferenceTable
 from mpcbench.results import ResultsStore
 from mpcbench.sections import (
@@ -38,11 +41,17 @@ from mpcbench.sections import (
 from mpcbench.trace import SOLVE_TIME
 
 
-def _network_of(row: pd.Series) -> str:
+def _words(row: pd.Series) -> Presentation:
+    return presentation_of(row["formulation"], row["formulation_options"])
+
+
+def _case_of(row: pd.Series) -> str:
+    """The report section of a run: its formulation's case (a canal's network)."""
     try:
-        return json.loads(row["formulation_options"]).get("network", "1d")
-    except (TypeError, ValueError, KeyError):
+        options = json.loads(row["formulation_options"]) or {}
+    except (TypeError, ValueError):
         return "?"
+    return f"{row['formulation']}:{_words(row).case(row['formulation'], options)}"
 
 
 def _scenario_order(block: pd.DataFrame) -> list[str]:
@@ -64,7 +73,7 @@ def pool_table(summary: pd.DataFrame, metric: str, outputs: list[str],
     (:mod:`mpcbench.stats`).
     """
     g = measure_table(summary, [f"{metric}_{o}" for o in outputs], order, ci)
-    g.columns = ["solver", "scenario", "runs"] + [str(i + 1) for i in range(len(outputs))]
+    g.columns = ["solver", "scenario", "runs"] + list(outputs)
     return g
 
 
@@ -83,15 +92,18 @@ def reference_tables(block: pd.DataFrame) -> dict[str, ReferenceTable]:
         return {}
 
 
-def published_table(table: ReferenceTable | None, scenarios: list[str]) -> pd.DataFrame | None:
-    """``table``'s rows of ``scenarios``, one column per output, or ``None``."""
+def published_table(table: ReferenceTable | None, scenarios: list[str],
+                    outputs: list[str] | None = None) -> pd.DataFrame | None:
+    """``table``'s rows of ``scenarios``, one column per output (named by ``outputs``
+    when they are as many), or ``None``."""
     if table is None:
         return None
     rows = [[s] + list(table.rows[s]) for s in scenarios if s in table.rows]
     if not rows:
         return None
     n = len(rows[0]) - 1
-    return pd.DataFrame(rows, columns=["scenario"] + [str(i + 1) for i in range(n)])
+    names = list(outputs) if outputs and len(outputs) == n else [str(i + 1) for i in range(n)]
+    return pd.DataFrame(rows, columns=["scenario"] + names)
 
 
 def published_comparison(block: pd.DataFrame, table: ReferenceTable | None, outputs: list[str],
@@ -101,7 +113,7 @@ def published_comparison(block: pd.DataFrame, table: ReferenceTable | None, outp
     Rows per scenario: each backend's mean predicted violation probability (when the
     runs have it), each backend's share of samples above the limit, the published value.
     """
-    pub = published_table(table, order)
+    pub = published_table(table, order, outputs)
     if pub is None or pub.shape[1] - 1 != len(outputs):
         return None
     labels = solver_labels(block)
@@ -118,8 +130,7 @@ def published_comparison(block: pd.DataFrame, table: ReferenceTable | None, outp
                     means = runs[pool_columns(block, m, outputs)].mean().tolist()
                     rows.append([scenario, solver, name] + means)
         rows.append([scenario, table.source, "as printed"] + pub_row.iloc[1:].tolist())
-    cols = ["scenario", "source", "measure"] + [str(i + 1) for i in range(len(outputs))]
-    return pd.DataFrame(rows, columns=cols)
+    return pd.DataFrame(rows, columns=["scenario", "source", "measure"] + list(outputs))
 
 
 #: solver-table columns: name -> (summary column, aggregation over runs); a column the
@@ -157,18 +168,19 @@ def solver_table(summary: pd.DataFrame) -> pd.DataFrame:
     return agg.rename(columns={"solver_label": "solver"})
 
 
-#: per-pool tables: metric -> (title, what the measure is); a metric the runs lack is skipped
+#: per-output tables: metric -> (title, what the measure is, with ``{quantity}`` and
+#: ``{in_units}`` in the formulation's words); a metric the runs lack is skipped
 POOL_TABLES = {
     "violation_pct": ("Mean constraint violations [%]",
-                      "Share of samples whose true level is above the limit, in %."),
+                      "Share of samples whose true {quantity} is above the limit, in %."),
     "predicted_violation_pct": (
         "Mean predicted violation probability [%]",
         "Mean over samples of 100·(1 − p_i), the probability of exceeding the limit that "
         "the controller predicts from its own mean and variance (4.29): a continuous "
         "quantity, not a count."),
     "exceedance": ("Mean exceedance above the limit",
-                   "Mean over samples of max(0, level − limit), in level units."),
-    "mae": ("Mean MAE", "Mean |true level − reference|."),
+                   "Mean over samples of max(0, {quantity} − limit), {in_units}."),
+    "mae": ("Mean MAE", "Mean |true {quantity} − reference|."),
 }
 
 def _violation_note(predicted: bool, published: str) -> str:
@@ -216,12 +228,14 @@ def _by_sweep(summary: pd.DataFrame, swept: list[str]):
         yield "".join(f", {n} = {v}" for n, v in zip(swept, values, strict=True)), block
 
 
-def _networks(summary: pd.DataFrame, store: ResultsStore):
-    """``(network, runs, output names)`` per network, the runs with the derived measures
-    (:mod:`mpcbench.measures`)."""
-    for network, block in summary.groupby(summary.apply(_network_of, axis=1), sort=False):
+def _cases(summary: pd.DataFrame, store: ResultsStore):
+    """``(heading, words, runs, output names)`` per case (:func:`_case_of`), the runs with
+    the derived measures (:mod:`mpcbench.measures`)."""
+    for case, block in summary.groupby(summary.apply(_case_of, axis=1), sort=False):
         outputs = store.meta(block["run_id"].iloc[0])["output_names"]
-        yield network, with_derived(block, outputs), outputs
+        words = _words(block.iloc[0])
+        heading = f"{words.case_word} `{case.split(':', 1)[1]}`"
+        yield heading, words, with_derived(block, outputs), outputs
 
 
 def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
@@ -235,14 +249,14 @@ def tables_markdown(store: ResultsStore, reference: str | None = None) -> str:
         choose_reference(solver_labels(summary), reference)  # refuse an unknown name early
     parts = []
     swept = swept_settings(store)
-    for network, netblock, outputs in _networks(summary, store):
-        for label, sweepblock in _by_sweep(netblock, swept):
+    for heading, words, caseblock, outputs in _cases(summary, store):
+        for label, sweepblock in _by_sweep(caseblock, swept):
             # ascending θ; runs of unknown θ form one group
             for _, block in sweepblock.groupby("theta", sort=True, dropna=False):
-                parts.append(_block_markdown(block, network, outputs, reference, label))
-            section = calibration_section(sweepblock)
+                parts.append(_block_markdown(block, heading, words, outputs, reference, label))
+            section = calibration_section(sweepblock, words)
             if section:
-                parts.append(f"## Network `{network}`{label}: calibration\n\n" + section)
+                parts.append(f"## {heading}{label}: calibration\n\n" + section)
     return "\n".join(parts)
 
 
@@ -261,24 +275,26 @@ def _published_markdown(block: pd.DataFrame, tables: dict[str, ReferenceTable], 
     return "" if pub is None else f"{table.title}:\n\n{_markdown(pub)}\n"
 
 
-def _block_markdown(block: pd.DataFrame, network: str, outputs: list[str],
-                    reference: str | None, sweep_label: str = "") -> str:
-    """Tables of the runs of one network, θ and combination of swept settings
-    (``sweep_label``, see :func:`_by_sweep`)."""
+def _block_markdown(block: pd.DataFrame, heading: str, words: Presentation,
+                    outputs: list[str], reference: str | None, sweep_label: str = "") -> str:
+    """Tables of the runs of one case (``heading``), θ and combination of swept settings
+    (``sweep_label``, see :func:`_by_sweep`), in the formulation's ``words``."""
     order = _scenario_order(block)
     tables = reference_tables(block)
     span = block["duration"].iloc[0]
-    parts = [f"## Network `{network}` ({span:g} s runs{regime_and_theta(block)}"
-             f"{sweep_label})\n"]
+    parts = [f"## {heading} ({span:g} s runs{regime_and_theta(block)}{sweep_label})\n"]
     for metric, (title, what) in POOL_TABLES.items():
         if pool_columns(block, metric, outputs) is None:
             continue
-        parts.append(f"### {title} per pool (mean over seeds, 95% CI)\n\n{what}\n")
+        what = what.format(quantity=words.quantity, in_units=words.in_units)
+        parts.append(f"### {title} per {words.output_word} (mean over seeds, 95% CI)\n\n"
+                     f"{what}\n")
         parts.append(_markdown(pool_table(block, metric, outputs, order, ci=True)) + "\n")
         parts.append(_published_markdown(block, tables, metric, outputs, order))
     labels = solver_labels(block)
     ref = reference if reference in labels else choose_reference(labels)
-    parts += [chance_section(block, order), paired_section(block, ref), ranking_section(block),
+    parts += [chance_section(block, order, words), paired_section(block, ref, words),
+              ranking_section(block, words),
               "### Solvers\n", _markdown(solver_table(block)) + "\n"]
     return "\n".join(p for p in parts if p)
 
@@ -296,9 +312,10 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
     summary = full
     lines = ["## Figures\n"]
     known = thetas(full)
-    networks = full.groupby(full.apply(_network_of, axis=1), sort=False)
-    cal = [figures.calibration_figure(b, fig_dir, n if networks.ngroups > 1 else "")
-           for n, b in networks] if len(known) > 1 else []
+    cases = full.groupby(full.apply(_case_of, axis=1), sort=False)
+    cal = [figures.calibration_figure(b, fig_dir, n.split(":", 1)[1] if cases.ngroups > 1
+                                      else "")
+           for n, b in cases] if len(known) > 1 else []
     cal = [c for c in cal if c is not None]
     if len(known) > 1:
         shown = known[len(known) // 2]
@@ -311,7 +328,7 @@ def _figures(store: ResultsStore, fig_dir: Path) -> str:
         lines.append(f"Per-run figures: runs of {label.removeprefix(', ')}.\n")
     times: dict[str, list[np.ndarray]] = {}
     for (_, scenario, solver), grp in summary.groupby(
-            [summary.apply(_network_of, axis=1), "scenario", "solver_label"], sort=False):
+            [summary.apply(_case_of, axis=1), "scenario", "solver_label"], sort=False):
         ids = grp.sort_values("seed")["run_id"].tolist()
         made = [figures.single_run_figure(store, ids[0], fig_dir)]
         if len(ids) > 1:

@@ -23,6 +23,7 @@ from mpcbench.calibration import calibration_table
 from mpcbench.markdown import difference, fmt, interval, markdown_table, signed, with_ci
 from mpcbench.measures import COMPARED, present
 from mpcbench.paired import paired_differences, ranking, solver_labels
+from mpcbench.presentation import GENERIC, Presentation
 
 #: per-scenario measures of the chance constraint: column -> label
 CHANCE = {
@@ -34,7 +35,7 @@ CHANCE = {
 
 #: the measures of the ranking table: column -> label
 RANKED = {"closed_loop_cost": "closed-loop cost",
-          "worst_violation_pct": "worst-pool violation [%]"}
+          "worst_violation_pct": "worst-{output} violation [%]"}
 
 
 def measure_table(summary: pd.DataFrame, cols: Sequence[str], order: Sequence[str] | None = None,
@@ -55,16 +56,18 @@ def measure_table(summary: pd.DataFrame, cols: Sequence[str], order: Sequence[st
     return g.rename(columns={"solver_label": "solver"})
 
 
-def chance_section(block: pd.DataFrame, order: Sequence[str]) -> str:
+def chance_section(block: pd.DataFrame, order: Sequence[str],
+                   words: Presentation = GENERIC) -> str:
     """Joint violation, joint satisfaction and the chance margin per (backend, scenario)."""
     cols = present(block, CHANCE)
     if not cols:
         return ""
     table = measure_table(block, cols, order, ci=True).rename(columns=CHANCE)
     return ("### Chance constraint per scenario (mean over seeds, 95% CI)\n\n"
-            "Joint violation: % of samples with some pool above its limit; joint "
-            "satisfaction: share of samples with every pool within its limit (the "
-            "empirical counterpart of θ); Πp − θ: the joint probability the controller "
+            + words.say("Joint violation: % of samples with some {output} above its limit; "
+                        "joint satisfaction: share of samples with every {output} within its "
+                        "limit (the empirical counterpart of θ); ")
+            + "Πp − θ: the joint probability the controller "
             "predicts at the applied plan's first stage, minus θ.\n\n"
             + markdown_table(table) + "\n")
 
@@ -75,7 +78,7 @@ def _cell(row: pd.Series) -> str:
     return difference(row["mean"], row["low"], row["high"]) + ("*" if row["significant"] else "")
 
 
-def paired_section(block: pd.DataFrame, reference: str) -> str:
+def paired_section(block: pd.DataFrame, reference: str, words: Presentation = GENERIC) -> str:
     """Every backend minus ``reference`` per scenario, seed by seed, with a verdict."""
     measures = present(block, COMPARED)
     if len(solver_labels(block)) < 2 or not measures:
@@ -88,16 +91,20 @@ def paired_section(block: pd.DataFrame, reference: str) -> str:
                               aggfunc="first", sort=False)[measures]
     pairs = diffs.groupby(["scenario", "solver"], sort=False)["pairs"].max()
     table.insert(0, "pairs", pairs.astype(int))
-    table = table.rename(columns=COMPARED).reset_index()
+    table = table.rename(columns=_said(COMPARED, words)).reset_index()
     text = (f"### Paired differences against `{reference}` (backend − reference, 95% CI)\n\n"
             "Runs on the same scenario and seed see the same disturbances; each cell is the "
             "mean over the seeds both backends ran of the difference, with its paired "
             "t interval; * marks an interval that excludes 0; n/a: no interval, fewer than 2 "
             "common seeds.\n\n" + markdown_table(table) + "\n\n")
-    return text + _paired_verdict(diffs, reference) + "\n"
+    return text + _paired_verdict(diffs, reference, words) + "\n"
 
 
-def _paired_verdict(diffs: pd.DataFrame, reference: str) -> str:
+def _said(labels: dict[str, str], words: Presentation) -> dict[str, str]:
+    return {k: words.say(v) for k, v in labels.items()}
+
+
+def _paired_verdict(diffs: pd.DataFrame, reference: str, words: Presentation) -> str:
     sig = diffs[diffs["significant"]]
     if sig.empty:
         n = int(diffs["pairs"].max())
@@ -108,15 +115,15 @@ def _paired_verdict(diffs: pd.DataFrame, reference: str) -> str:
                 f"be told apart from `{reference}` in these measures.")
     parts = []
     for (scenario, solver), g in sig.groupby(["scenario", "solver"], sort=False):
-        what = ", ".join(f"{COMPARED[m]} ({signed(v)})"
+        what = ", ".join(f"{words.say(COMPARED[m])} ({signed(v)})"
                          for m, v in zip(g["measure"], g["mean"], strict=True))
         parts.append(f"`{solver}` in {scenario}: {what}")
     return ("Significant differences from `" + reference + "`: " + "; ".join(parts)
             + ". All other differences are not significant at these numbers of seeds.")
 
 
-def ranking_section(block: pd.DataFrame) -> str:
-    """Backends per scenario by mean closed-loop cost and worst-pool violation, with ties."""
+def ranking_section(block: pd.DataFrame, words: Presentation = GENERIC) -> str:
+    """Backends per scenario by mean closed-loop cost and worst-output violation, with ties."""
     measures = present(block, RANKED)
     if len(solver_labels(block)) < 2 or not measures:
         return ""
@@ -124,9 +131,10 @@ def ranking_section(block: pd.DataFrame) -> str:
     for m in measures:
         r = ranking(block, m)
         r["position"] = r.groupby("scenario", sort=False).cumcount() + 1
-        r[RANKED[m]] = [f"{k}. {s} ({fmt(v)})"
-                        for k, s, v in zip(r["rank"], r["solver"], r["mean"], strict=True)]
-        columns.append(r.set_index(["scenario", "position"])[RANKED[m]])
+        label = words.say(RANKED[m])
+        r[label] = [f"{k}. {s} ({fmt(v)})"
+                    for k, s, v in zip(r["rank"], r["solver"], r["mean"], strict=True)]
+        columns.append(r.set_index(["scenario", "position"])[label])
     table = pd.concat(columns, axis=1).fillna("").reset_index().drop(columns="position")
     return ("### Ranking (lower is better)\n\n"
             "Backends ordered by their mean over seeds; a backend shares the rank of the "
@@ -134,7 +142,7 @@ def ranking_section(block: pd.DataFrame) -> str:
             "contains 0, or fewer than 2 common seeds).\n\n" + markdown_table(table) + "\n")
 
 
-def calibration_section(block: pd.DataFrame) -> str:
+def calibration_section(block: pd.DataFrame, words: Presentation = GENERIC) -> str:
     """Promised θ against delivered joint satisfaction per (backend, scenario, θ)."""
     if "joint_satisfaction" not in block or block["theta"].nunique() < 2:
         return ""
@@ -149,7 +157,8 @@ def calibration_section(block: pd.DataFrame) -> str:
         "delivered − θ": [signed(g) for g in cal["gap"]]})
     return ("### Calibration of the chance constraint\n\n"
             "Promised θ against the delivered joint satisfaction (share of samples with "
-            "every pool within its limit), mean over seeds with 95% interval.\n\n"
+            + words.say("every {output} within its limit), mean over seeds with 95% interval."
+                        "\n\n")
             + markdown_table(table) + "\n\n" + _calibration_verdict(cal) + "\n")
 
 

@@ -263,4 +263,44 @@ def test_a_formulation_without_published_tables_gets_none(tmp_path):
     """Runs of the tanks on a scenario the thesis' tables also name: no thesis table."""
     write_runs(tmp_path, thetas=(0.8,), network=None, formulation="tanks")
     text = tables_markdown(ResultsStore(tmp_path))
-    assert "Mean MAE per pool" in text and "Thesis" not in text and "thesis" not in text
+    assert "Mean MAE per tank" in text and "Thesis" not in text and "thesis" not in text
+
+
+class Greenhouse:
+    """A formulation of this test only: its report must speak of zones and temperatures."""
+
+    name = "greenhouse"
+
+    def __init__(self, settings=None):
+        self.settings = settings
+
+    @classmethod
+    def scenarios(cls):
+        return {"1S": "one robot"}
+
+    def presentation(self):
+        from mpcbench.presentation import Presentation
+
+        return Presentation(case_word="Greenhouse", output_word="zone",
+                            quantity="temperature", unit="°C")
+
+
+CANAL_WORDS = ("pool", "Pool", "level", "Network", "network", "gate", "canal", "Thesis")
+
+
+def test_a_non_canal_formulation_is_reported_in_its_own_words(tmp_path, monkeypatch):
+    from mpcbench import registry
+
+    registry.register("greenhouse", Greenhouse, registry.FORMULATIONS)
+    try:
+        write_runs(tmp_path, network=None, formulation="greenhouse")
+        text = write_report(tmp_path, figures=False)
+    finally:
+        registry.unregister("greenhouse", registry.FORMULATIONS)
+    assert "## Greenhouse `greenhouse` (6 s runs" in text
+    assert "Mean MAE per zone" in text and "true temperature" in text
+    assert "max(0, temperature − limit), in °C" in text
+    assert "worst-zone violation [%]" in text and "every zone within its limit" in text
+    assert "| solver | scenario | runs | P1 |" in text  # columns named by the outputs
+    found = [w for w in CANAL_WORDS if w in text]
+    assert not found, found

@@ -22,6 +22,7 @@ from formulations.canal.published import PUBLISHED
 from formulations.sensing.formulation import Scenario, SensingFormulation
 from formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.errors import UnknownPluginError
+from mpcbench.presentation import Presentation
 from mpcbench.problem import ReferenceTable
 
 __all__ = ["CanalFormulation", "CanalSettings", "Network", "SCENARIOS", "Scenario"]
@@ -45,6 +46,8 @@ class CanalFormulation(SensingFormulation):
     description = "irrigation canal networks with sensing/actuating robots (thesis ch. 4-5)"
     DEFAULTS = DEFAULTS
     SCENARIOS = SCENARIOS
+    PRESENTATION = Presentation(case_option="network", case_word="Network",
+                                output_word="pool", quantity="level")
     settings: CanalSettings
 
     def __init__(self, network: str | Path | Network = "1d",

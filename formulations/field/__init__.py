@@ -13,6 +13,7 @@ from formulations.field.defaults import DEFAULTS, FieldSettings
 from formulations.field.model import SCENARIOS, field_spec
 from formulations.sensing.formulation import Scenario, SensingFormulation
 from formulations.sensing.model import ProcessSpec, SensingModel
+from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "FieldFormulation", "FieldSettings"]
 
@@ -31,6 +32,8 @@ class FieldFormulation(SensingFormulation):
     description = "drones over a solar collector field; HTF flow regulates outlet temperatures"
     DEFAULTS = DEFAULTS
     SCENARIOS = SCENARIOS
+    PRESENTATION = Presentation(case_word="Formulation", output_word="cell",
+                                quantity="temperature")
     settings: FieldSettings
 
     def spec(self, scenario: Scenario) -> ProcessSpec:

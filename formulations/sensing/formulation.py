@@ -14,6 +14,7 @@ from formulations.sensing.model import ProcessSpec, SensingModel
 from formulations.sensing.settings import SensingSettings
 from formulations.sensing.simulation import SensingEstimator, SensingPlant
 from mpcbench.errors import UnknownPluginError
+from mpcbench.presentation import Presentation
 from mpcbench.problem import Problem, ReferenceTable
 
 
@@ -79,9 +80,16 @@ class SensingFormulation:
         """What a run records about its problem beside the trace (``Problem.info``)."""
         return {"settings": self.settings.as_dict()}
 
+    #: the family's words in reports and figures (:mod:`mpcbench.presentation`)
+    PRESENTATION: ClassVar[Presentation] = Presentation()
+
     def reference_tables(self) -> dict[str, ReferenceTable]:
         """Published numbers to print beside a study's own, by metric (none by default)."""
         return {}
+
+    def presentation(self) -> Presentation:
+        """How reports and figures name this family's cases, outputs and values."""
+        return self.PRESENTATION
 
     def build(self, scenario: str) -> Problem:
         model = self.model(scenario)

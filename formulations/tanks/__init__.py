@@ -15,6 +15,7 @@ from formulations.sensing.formulation import Scenario, SensingFormulation
 from formulations.sensing.model import ProcessSpec, SensingModel
 from formulations.tanks.defaults import DEFAULTS, TanksSettings
 from formulations.tanks.model import SCENARIOS, tanks_spec
+from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "TanksFormulation", "TanksSettings"]
 
@@ -32,6 +33,7 @@ class TanksFormulation(SensingFormulation):
     description = "one robot on a line monitoring two tanks (thesis Fig. 3.1)"
     DEFAULTS = DEFAULTS
     SCENARIOS = SCENARIOS
+    PRESENTATION = Presentation(case_word="Formulation", output_word="tank", quantity="level")
     settings: TanksSettings
 
     def spec(self, scenario: Scenario) -> ProcessSpec:
