@@ -180,17 +180,23 @@ def envelope_figure(store: ResultsStore, run_ids: list[str], out_dir: Path) -> P
 
 
 def robot_paths_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path | None:
-    """Robot paths over the network map (Figs 5.10–5.17); ``None`` unless robots move in 2D."""
+    """Robot paths over the formulation's map (Figs 5.10–5.17): its points (the outputs'
+    measurement points) and links; ``None`` unless robots move in 2D over a map."""
     meta = store.meta(run_id)
     info = meta.get("problem", {})
     if info.get("dimension") != 2 or not meta.get("state_groups", {}).get("robot_position"):
         return None
-    pos = np.array(info["pool_positions"])
+    # runs recorded before the map had its own key name the canal's points and links
+    chart = info.get("map") or {"points": info.get("pool_positions"),
+                                "links": info.get("gate_links", [])}
+    if not chart["points"]:
+        return None
+    pos = np.array(chart["points"], dtype=float)
     tr = store.trace(run_id)
     snames = meta["state_names"]
     idx = meta["state_groups"]["robot_position"]
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for a, b in info.get("gate_links", []):
+    for a, b in chart.get("links") or []:
         if a >= 0 and b >= 0:
             ax.plot(*pos[[a, b]].T, color="lightsteelblue", lw=6, zorder=1, solid_capstyle="round")
     ax.scatter(*pos.T, s=300, color="steelblue", edgecolor="white", zorder=7)

@@ -371,5 +371,5 @@ def test_long_closed_loop_1S(variant):
     assert len(trace) == problem.steps and np.all(np.isfinite(F))
     assert np.median(F) <= F_MEDIAN_GOAL
     assert trace["fallback"].sum() <= 0.01 * len(trace)
-    points = np.asarray(problem.info["pool_positions"], dtype=float)
+    points = np.asarray(problem.info["map"]["points"], dtype=float)
     assert all(pools_visited(problem.metrics, trace, problem.ocp.state_names, points, 1.0))

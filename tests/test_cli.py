@@ -74,6 +74,8 @@ def test_report_figures_for_the_sensed_process_families(tmp_path, formulation, s
     pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert any(n.startswith("run_") for n in pngs) and any(n.startswith("envelope_") for n in pngs)
     assert all(f"figures/{n}" in report for n in pngs)
+    # the drones fly in 2D over the field's cells: their paths are drawn on its map
+    assert any(n.startswith("paths_") for n in pngs) == (formulation == "field")
 
 
 def test_report_command(tmp_path, capsys):

@@ -91,9 +91,8 @@ class CanalFormulation(SensingFormulation):
 
     def info(self, model: SensingModel) -> dict[str, Any]:
         net = self.network
-        return {"network": net.name, "settings": self.settings.as_dict(),
-                "pool_positions": net.positions.tolist(),
-                "gate_links": net.links(), "dimension": net.dimension}
+        return {**super().info(model), "network": net.name,
+                "map": {"points": net.positions.tolist(), "links": net.links()}}
 
     def reference_tables(self) -> dict[str, ReferenceTable]:
         """The thesis' Table 5.1 or 5.2 for the presets ``1d`` and ``2d`` (:mod:`.published`)."""

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from formulations.sensing.model import ProcessSpec, SensingModel
 from formulations.sensing.settings import SensingSettings
 from formulations.sensing.simulation import SensingEstimator, SensingPlant
@@ -77,8 +79,12 @@ class SensingFormulation:
                             lifted=self.lifted())
 
     def info(self, model: SensingModel) -> dict[str, Any]:
-        """What a run records about its problem beside the trace (``Problem.info``)."""
-        return {"settings": self.settings.as_dict()}
+        """What a run records about its problem beside the trace (``Problem.info``): the
+        settings, and the map robot-path figures draw (the outputs' measurement points,
+        links between them: none here, a family may add its own)."""
+        points = np.atleast_2d(np.asarray(model.spec.points, dtype=float))
+        return {"settings": self.settings.as_dict(), "dimension": model.d,
+                "map": {"points": points.tolist(), "links": []}}
 
     #: the family's words in reports and figures (:mod:`mpcbench.presentation`)
     PRESENTATION: ClassVar[Presentation] = Presentation()
