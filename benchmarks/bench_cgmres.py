@@ -79,7 +79,7 @@ def bench(N: int, k: int, variant: str, reps: int,
 
     def update():
         s.kernel.update_call(st["U"], st["X"], st["Lam"], x0, p, st["Udot"], dtau, dtau, s.opts.h,
-                    s.kernel.zeta, s.kernel.Dt, 1.0)
+                    s.kernel.zeta, s.kernel.Dt, 1.0, 0.0)
 
     t_f = _median_time(f_eval, reps)
     t_u = _median_time(update, reps)

@@ -151,7 +151,7 @@ def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, preco
         X = st["X"] * (1 + 1e-3 * rng.standard_normal(st["X"].shape))  # E ≠ 0
         Udot0 = 1e-3 * rng.standard_normal(st["U"].shape)
         outs.append(kn.update_call.arrays(st["U"], X, st["Lam"], x0, kn.ocp.p_default, Udot0,
-                                         kn.ocp.dt, kn.ocp.dt, s.opts.h, kn.zeta, kn.Dt, 1.0))
+                                         kn.ocp.dt, kn.ocp.dt, s.opts.h, kn.zeta, kn.Dt, 1.0, 0.0))
         rng = np.random.default_rng(5)  # the same inputs for the second implementation
     native, graph = outs
     F_norm = float(graph[6].item())
@@ -174,8 +174,8 @@ def test_corrector_update_reuses_F_as_F_xt(problem, nlp):
     st = kn.state_from(U, x0, kn.ocp.p_default)
     args = (st["U"], st["X"], st["Lam"], x0, kn.ocp.p_default, st["Udot"], kn.ocp.dt, kn.ocp.dt,
             s.opts.h, kn.zeta, kn.Dt)
-    skipped = kn.update_call.arrays(*args, 0.0)
-    full = kn.update_call.arrays(*args, 1e-300)
+    skipped = kn.update_call.arrays(*args, 0.0, 0.0)
+    full = kn.update_call.arrays(*args, 1e-300, 0.0)
     assert float(full[6].item()) > 1e-2
     for a, b in zip(skipped, full, strict=True):
         np.testing.assert_array_equal(a, b)

@@ -23,7 +23,7 @@ from solvers.cgmres.options import CgmresOptions
 from solvers.cgmres.problem import Augmentation
 from solvers.cgmres.residual import HorizonResidual, stage_functions
 from solvers.cgmres.riccati import riccati_functions
-from solvers.cgmres.update import UpdateGraph, build_residual, build_update
+from solvers.cgmres.update import UpdateGraph, build_merit, build_residual, build_update
 
 
 class Continuation:
@@ -47,7 +47,8 @@ class Continuation:
         tag = f"cgmres_{variant}_{ocp.name}_N{self.N}_k{opts.k}"
         graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati)
         others = [build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
-                  build_residual(hr, self.nb, ocp.np_, False, "cg_rollout")]
+                  build_residual(hr, self.nb, ocp.np_, False, "cg_rollout"),
+                  build_merit(hr, self.nb, ocp.np_, "cg_merit")]
         compiled = transcription.compiled if opts.compiled is None else opts.compiled
         funs = None
         if compiled:  # GMRES in C around the generated pieces; long vector loops
@@ -55,9 +56,10 @@ class Continuation:
                                   riccati)
         if funs is None:  # no compiler: the unrolled graph in CasADi's virtual machine
             funs = [build_update(graph, opts.k, "cg_update"), *others]
-        self.update_fn, self.residual_fn, self.rollout_fn = funs
+        self.update_fn, self.residual_fn, self.rollout_fn, self.merit_fn = funs
         # the closed loop calls these through bound buffers (no DM conversion)
-        self.update_call, self.residual_call, self.rollout_call = (FastCall(f) for f in funs)
+        self.update_call, self.residual_call, self.rollout_call, self.merit_call = (
+            FastCall(f) for f in funs)
 
     def dtau(self, t: float) -> float:
         """Interval length ``T(t) / N`` of the (fixed or growing) horizon at time ``t``."""
@@ -67,12 +69,15 @@ class Continuation:
         return max(T_f * (1 - math.exp(-self.opts.alpha * t)), 1e-3 * T_f) / self.N
 
     def update(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray, zeta: float, Dt: float,
-               xdot_on: float, t: float) -> dict[str, np.ndarray]:
-        """One compiled continuation update of the unknowns ``st`` (:mod:`.update`)."""
+               xdot_on: float, t: float, rho: float = 0.0) -> dict[str, np.ndarray]:
+        """One compiled continuation update of the unknowns ``st`` (:mod:`.update`).
+
+        ``rho`` is the Levenberg–Marquardt shift of the linear system (0: Ohtsuka's).
+        """
         h = self.opts.h
         out = self.update_call.arrays(st["U"], st["X"], st["Lam"], x0, p, st["Udot"],
                                       self.dtau(t), self.dtau(t + h * xdot_on), h, zeta, Dt,
-                                      xdot_on)
+                                      xdot_on, rho)
         names = ("U", "Udot", "X", "Lam", "Xb", "Lb", "F_norm", "Fu_norm", "res", "cost")
         res = dict(zip(names, out, strict=True))
         for key in names[6:]:
@@ -90,6 +95,28 @@ class Continuation:
         U = U.copy()
         U[:, idx] = np.clip(U[:, idx], lo + 1e-4 * (hi - lo), hi - 1e-4 * (hi - lo))
         return np.vstack([U.T, V.T, M.T])
+
+    def condense(self, U: np.ndarray, t: float) -> np.ndarray:
+        """``[u; v(u); μ(u)]``: the dummies put back on their manifold (input saturation
+        condensed, :mod:`.problem`).
+
+        ``v = sqrt((u - u_min)(u_max - u))`` solves ``c(u, v) = 0`` and
+        ``μ = Δτ r_v / (2 v)`` solves ``∂H/∂v = 0``, so the ``v`` and ``μ`` rows of ``F``
+        vanish and its ``u`` rows are the gradient of the augmented problem's reduced
+        cost (:func:`.problem.augmented_ocp`): the dummy problem restricted to
+        ``u`` alone. Bounded inputs are kept a relative ``1e-9`` inside their box.
+        """
+        idx = list(self.aug.bounded_u)
+        if not idx:
+            return U
+        lo, hi = self.ocp.u_lb[idx][:, None], self.ocp.u_ub[idx][:, None]
+        U = U.copy()
+        u = np.clip(U[idx], lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+        v = np.sqrt((u - lo) * (hi - u))
+        U[idx] = u
+        U[self.nu:self.nu + self.nd] = v
+        U[self.nu + self.nd:] = self.dtau(t) * self.opts.r_v / (2 * v)
+        return U
 
     def state_from(self, U: np.ndarray, x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
         Ub = self.unknowns(U)
@@ -112,15 +139,23 @@ class Continuation:
         return U
 
     def residual(self, st: dict[str, Any], x0: np.ndarray,
-                  p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
+                 p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
         """``(‖F‖, X, Λ, ‖H_ū‖)`` of the unknowns ``st`` at state ``x0``."""
+        return self.residual_parts(st, x0, p)[:4]
+
+    def residual_parts(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray
+                       ) -> tuple[float, np.ndarray, np.ndarray, float, np.ndarray]:
+        """:meth:`residual` and the stage matrix ``H_ū`` itself (its last item)."""
         dtau = self.dtau(st["t"])
         if self.multiple:
             Fu, E, R = self.residual_call.arrays(st["U"], st["X"], st["Lam"], x0, p, dtau)
             fu = float(np.linalg.norm(Fu))
             return (float(np.sqrt(fu**2 + np.sum(E**2) + np.sum(R**2))), st["X"], st["Lam"],
-                    fu)
+                    fu, Fu)
         Fu, X, Lam = self.residual_call.arrays(st["U"], x0, p, dtau)
         fu = float(np.linalg.norm(Fu))
-        return fu, X, Lam, fu
+        return fu, X, Lam, fu, Fu
 
+    def merit(self, U: np.ndarray, x0: np.ndarray, p: np.ndarray, t: float) -> float:
+        """The augmented cost of the rollout of the unknowns ``U`` (:func:`.update.build_merit`)."""
+        return float(self.merit_call(U, x0, p, self.dtau(t))[0][0])

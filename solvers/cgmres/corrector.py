@@ -31,19 +31,23 @@ class Corrector:
         value in one step (``τ`` = option ``boundary_fraction``), and the bounded
         inputs may cover at most that fraction of their distance to a bound: near
         an active bound ``v → 0``, ``μ → ∞`` and a full Newton step would cross to
-        the other branch of ``c(u, v) = 0`` (interior-point practice).
+        the other branch of ``c(u, v) = 0`` (interior-point practice). With
+        ``saturation = "condensed"`` the dummies follow the inputs, and only the
+        inputs' rule applies.
         """
         tau = self.opts.boundary_fraction
         d = U_new - U
         alpha = 1.0
         if tau >= 1:
             return 1.0
+        condensed = self.opts.saturation == "condensed"
         dummies = U[self.k.nu:self.k.nu + self.k.nd]
         dd = d[self.k.nu:self.k.nu + self.k.nd]
         shrink = dd < 0
-        if np.any(shrink):
+        if np.any(shrink) and not condensed:
             alpha = min(alpha, float(np.min(-tau * dummies[shrink] / dd[shrink])))
-        idx = list(self.k.aug.bounded_u) if self.opts.boundary_inputs else []
+        inputs = self.opts.boundary_inputs or condensed
+        idx = list(self.k.aug.bounded_u) if inputs else []
         if idx:
             u, du = U[idx], d[idx]
             lo, hi = self.k.ocp.u_lb[idx][:, None], self.k.ocp.u_ub[idx][:, None]
@@ -55,58 +59,118 @@ class Corrector:
 
 
     def correct(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray,
-                 extras: dict[str, float]) -> tuple[dict[str, Any], dict[str, Any], int, float]:
+                extras: dict[str, float], iterations: int | None = None,
+                tol: float | None = None) -> tuple[dict[str, Any], dict[str, Any], int, float]:
         """Corrector mode: up to ``newton_iter`` Newton–GMRES updates at the measured state.
 
         Each update is the compiled continuation update with ``ẋ = 0`` (one
-        inexact Newton step on ``F(·, x0) = 0`` when ``ζΔt = 1``), followed by one
-        ``F`` evaluation of the new plan and step halving on ``‖F‖`` growth. It stops
-        at ``‖F‖ ≤ newton_tol``, at a step that does not lower ``‖F‖``, or after
-        ``newton_iter`` updates. Returns ``(out, plan, updates, update time)``:
-        ``out`` carries the next state (plan, trajectories, cost) as the update
-        function's outputs do, ``plan`` the returned unknowns.
+        inexact Newton step on ``F(·, x0) = 0`` when ``ζΔt = 1``), shifted by the
+        Levenberg–Marquardt ``ρ`` (option ``lm_shift``), followed by a line search
+        along it (:meth:`_search`); with ``saturation = "condensed"`` every plan has
+        its dummies put back on their manifold first
+        (:meth:`.continuation.Continuation.condense`). A step the line search
+        rejects is retried from the same plan with ``ρ`` ten times larger while
+        ``ρ < lm_max``; an accepted undamped one divides ``ρ`` by ten (not below
+        ``lm_shift``).
+        It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step that cannot be
+        accepted, or after ``iterations`` (``newton_iter``) updates. Returns ``(out,
+        plan, updates, update time)``: ``out`` carries the next state (plan,
+        trajectories, cost) as the update function's outputs do, ``plan`` the
+        returned unknowns.
         """
+        opts, k = self.opts, self.k
+        iterations = opts.newton_iter if iterations is None else iterations
+        tol = opts.newton_tol if tol is None else tol
         t_upd, n_upd = 0.0, 0
         F_cur: float | None = None
         out: dict[str, Any] = {}
         cur = dict(st, Udot=np.zeros_like(st["U"]))  # Newton: no previous direction
-        if self.opts.shift and not st.get("fresh", False):
+        if opts.shift and not st.get("fresh", False):
             # the plan was made for the previous sampling instant: shift it one interval
             # (tail repeated), as the predictor's continuation in time would
             cur.update({key: np.hstack([st[key][:, 1:], st[key][:, -1:]])
                         for key in ("U", "X", "Lam")})
-        for _ in range(self.opts.newton_iter):
+        if opts.saturation == "condensed":
+            cur["U"] = k.condense(cur["U"], cur["t"])
+        merit = self._merit(cur, x0, p)
+        rho = opts.lm_shift
+        while n_upd < iterations:
             t0 = time.perf_counter()
-            new = self.k.update(cur, x0, p, self.k.zeta, self.k.Dt, 0.0, cur["t"])
+            new = k.update(cur, x0, p, k.zeta, k.Dt, 0.0, cur["t"], rho)
             t_upd += time.perf_counter() - t0
             n_upd += 1
             if F_cur is None:
                 F_cur = extras["F_norm_before"] = new["F_norm"]
                 out = dict(new, U=cur["U"], X=cur["X"], Lam=cur["Lam"], Udot=new["Udot"])
-            if not F_cur > self.opts.newton_tol or not np.all(np.isfinite(new["U"])):
+            if not F_cur > tol or not np.all(np.isfinite(new["U"])):
                 break
-            alpha = self.max_step(cur["U"], new["U"])
-            plan = {key: cur[key] + alpha * (new[key] - cur[key]) for key in ("U", "X", "Lam")}
-            plan.update(Udot=new["Udot"], t=cur["t"])
-            F_t, Xb, Lb, Fu = self.k.residual(plan, x0, p)
-            while not F_t < F_cur and alpha > 0.1:
-                alpha /= 2  # backtrack along the Newton-GMRES step on ‖F‖
-                trial = dict(plan, **{key: cur[key] + alpha * (new[key] - cur[key])
-                                      for key in ("U", "X", "Lam")})
-                F_a, X_a, L_a, Fu_a = self.k.residual(trial, x0, p)
-                if F_a < F_t or not np.isfinite(F_t):
-                    plan, F_t, Xb, Lb, Fu = trial, F_a, X_a, L_a, Fu_a
-            extras["step"] = alpha
-            if not F_t < F_cur:
+            found = self._search(cur, new, F_cur, merit, x0, p, extras)
+            if found is None:
+                if 0 < rho < opts.lm_max:
+                    rho *= 10  # a shorter, better conditioned step from the same plan
+                    continue
                 break  # no progress: keep the current plan
-            cur, F_cur = dict(plan, U=self.k.keep_branch(plan["U"])), F_t
+            plan, F_cur, Xb, Lb, Fu, merit, undamped = found
+            cur = dict(plan, U=k.keep_branch(plan["U"]))
             out = dict(new, U=cur["U"], X=cur["X"], Lam=cur["Lam"], Xb=Xb, Lb=Lb, Fu_norm=Fu)
             out["cost"] = None
-            if F_cur <= self.opts.newton_tol:
+            if undamped:  # the model held over the whole step: trust it more
+                rho = max(rho / 10, opts.lm_shift)
+            if F_cur <= tol:
                 break
         if out.get("cost", 0.0) is None:  # the cost of the corrected plan, once
-            out["cost"] = self.nlp.cost(np.vstack([x0, out["Xb"].T]), cur["U"][: self.k.nu].T,
+            out["cost"] = self.nlp.cost(np.vstack([x0, out["Xb"].T]), cur["U"][: k.nu].T,
                                         x0, p)
         extras["F_norm"] = float(F_cur)
+        extras["lm_shift"] = float(rho)
         return out, cur, n_upd, t_upd
 
+    def _merit(self, plan: dict[str, Any], x0: np.ndarray,
+               p: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """``(J, H_ū)`` of a plan for the ``cost`` merit (``None`` for ``residual``)."""
+        if self.opts.merit != "cost":
+            return None
+        return self.k.merit(plan["U"], x0, p, plan["t"]), self.k.residual_parts(plan, x0, p)[4]
+
+    def _search(self, cur: dict[str, Any], new: dict[str, Any], F_cur: float,
+                merit: tuple[float, np.ndarray] | None, x0: np.ndarray, p: np.ndarray,
+                extras: dict[str, float]) -> tuple[Any, ...] | None:
+        """Backtracking from the fraction-to-the-boundary step (:meth:`max_step`).
+
+        ``merit = "residual"``: the first step (halving down to ``1/16``) that lowers
+        ``‖F‖``, the lowest found. ``merit = "cost"``: the first that satisfies Armijo's
+        condition ``J(α) ≤ J + 10⁻⁴ α ∇Jᵀd`` on the augmented cost ``J``
+        (:meth:`.continuation.Continuation.merit`, whose gradient on the dummies'
+        manifold is the ``u`` rows of ``F``), provided ``d`` descends (``∇Jᵀd < 0``).
+        ``None`` when no step is accepted; otherwise ``(plan, ‖F‖, X, Λ, ‖H_ū‖,
+        merit, undamped)`` of the accepted plan, ``undamped`` when it took the
+        first step tried.
+        """
+        nu = self.k.nu
+        alpha = self.max_step(cur["U"], new["U"])
+        slope = 0.0
+        if merit is not None:
+            slope = float(np.sum(merit[1][:nu] * (new["U"][:nu] - cur["U"][:nu])))
+            if not slope < 0:
+                return None
+        best: tuple[Any, ...] | None = None
+        first = alpha
+        while True:
+            plan = {key: cur[key] + alpha * (new[key] - cur[key]) for key in ("U", "X", "Lam")}
+            if self.opts.saturation == "condensed":
+                plan["U"] = self.k.condense(plan["U"], cur["t"])
+            plan.update(Udot=new["Udot"], t=cur["t"])
+            F_t, Xb, Lb, Fu, G = self.k.residual_parts(plan, x0, p)
+            extras["step"] = alpha
+            if merit is None:
+                if best is None or F_t < best[1] or not np.isfinite(best[1]):
+                    best = (plan, F_t, Xb, Lb, Fu, None, alpha == first)
+                if F_t < F_cur:
+                    return best
+            else:
+                value = self.k.merit(plan["U"], x0, p, cur["t"])
+                if np.isfinite(F_t) and value <= merit[0] + 1e-4 * alpha * slope:
+                    return plan, F_t, Xb, Lb, Fu, (value, G), alpha == first
+            if not alpha > 0.1:
+                return None
+            alpha /= 2

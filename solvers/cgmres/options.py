@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BeforeValidator, Field
+from pydantic import BeforeValidator, Field, model_validator
 
-from mpcbench.options import BackendOptions, NoneWord
+from mpcbench.options import BackendOptions, NoneWord, OptionError
 
 
 def _legacy_precondition(value: Any) -> Any:
@@ -82,6 +82,30 @@ class CgmresOptions(BackendOptions):
     """Corrector: a step may shrink a dummy ``v`` by at most this fraction (and, with
     ``boundary_inputs``, cover at most this fraction of a bounded input's distance to
     its bound); ``>= 1`` switches the rule off."""
+    saturation: Literal["dummy", "condensed"] = "dummy"
+    """Corrector: how the input boxes enter the Newton–GMRES steps. ``dummy``: the
+    dummies ``v`` and multipliers ``μ`` are unknowns like the inputs (Ohtsuka's
+    device); ``condensed``: after every step they are put back on their manifold
+    ``c(u, v) = 0``, ``∂H/∂v = 0`` (:meth:`.continuation.Continuation.condense`), so
+    ``F`` is the gradient of the reduced cost in ``u`` alone and the quadratic
+    ``c`` no longer spoils a long step in a flat input."""
+    lm_shift: float = Field(0.0, ge=0)
+    """Corrector: Levenberg–Marquardt shift ``ρ`` of the Newton–GMRES system,
+    ``(∂F/∂U + ρ P_u) ΔU = -F`` (``P_u``: the physical inputs' rows; the Riccati
+    preconditioner is shifted alike, :mod:`.riccati`); each call starts at this
+    value, a rejected step is retried with ``ρ`` ten times larger (up to
+    ``lm_max``) and one accepted without backtracking divides it by ten (not below
+    this value).
+    0: the plain Newton step."""
+    merit: Literal["residual", "cost"] = "residual"
+    """Corrector: what the line search lowers. ``residual``: ``‖F‖`` (Newton on
+    ``F = 0``, which also climbs to saddles and stalls where the tracked optimum
+    folds); ``cost``: the augmented problem's cost, Armijo's rule along the step
+    (needs ``saturation = "condensed"``, on whose manifold ``F`` is that cost's
+    gradient): a descent method, which slides to a neighbouring optimum where the
+    tracked one folds."""
+    lm_max: float = Field(1e2, gt=0)
+    """Corrector: largest ``ρ`` a rejected step is retried with (``lm_shift > 0``)."""
     boundary_inputs: bool = False
     """Corrector: apply the fraction-to-the-boundary rule to the bounded inputs too."""
     compiled: bool | None = None
@@ -89,3 +113,11 @@ class CgmresOptions(BackendOptions):
     :mod:`solvers.cgmres.native` around CasADi-generated pieces) or run the unrolled
     update graph of :mod:`solvers.cgmres.update` in CasADi's VM; ``none``: as the
     transcription is."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CgmresOptions:
+        if self.merit == "cost" and self.saturation != "condensed":
+            raise OptionError("merit", f"got {self.merit!r} with saturation = "
+                              f"{self.saturation!r}", "merit = 'cost' needs saturation = "
+                              "'condensed' (F is the cost's gradient only there)")
+        return self

@@ -84,6 +84,8 @@ class StageFunctions:
     stage: ca.Function  # (x, ū, λ', p, Δτ) -> (H_x, H_ū)     [no accumulator]
     terminal: ca.Function  # (x_N, p, Δτ) -> φ_x + Δτ b_x
     cost: ca.Function  # (x, u, p, Δτ) -> Δτ L  (the common NLP's stage cost)
+    merit: ca.Function  # (x, ū, p, Δτ) -> Δτ (L + b - r_v 1ᵀv)  (the augmented stage cost)
+    terminal_merit: ca.Function  # (x_N, p, Δτ) -> φ + Δτ b
     terminal_cost: ca.Function  # (x_N, p) -> φ
     dyn: ca.Function  # (x, u, p) -> f
     hess_diag: ca.Function  # (x, ū, λ', p, Δτ) -> diag ∂²H/∂u²
@@ -135,6 +137,10 @@ def stage_functions(ocp: OCP, aug: Augmentation, integrator: str = "euler") -> S
         stage=ca.Function("cg_stage", [x, ub, lam, p, dtau], [Hx, Hub]),
         terminal=ca.Function("cg_terminal", [x, p, dtau], [lamN]),
         cost=ca.Function("cg_cost", [x, u, p, dtau], [dtau * lfun(x, u, p)]),
+        merit=ca.Function("cg_merit_stage", [x, ub, p, dtau],
+                          [dtau * (lfun(x, u, p) + bar(x) - aug.r_v * ca.sum1(v))]),
+        terminal_merit=ca.Function("cg_merit_terminal", [x, p, dtau],
+                                   [phi(x, p) + dtau * bar(x)]),
         terminal_cost=ca.Function("cg_phi", [x, p], [phi(x, p)]),
         dyn=ca.Function("cg_f", [ocp.x, ocp.u, ocp.p], [ocp.f]),
         hess_diag=ca.Function("cg_hdiag", [x, ub, lam, p, dtau], [Huu]),
@@ -159,6 +165,7 @@ class HorizonResidual:
         self._bwd = sf.bwd.mapaccum(N)
         self._stage = sf.stage.map(N)
         self._cost = sf.cost.map(N)
+        self._merit = sf.merit.map(N)
         self._rev = list(range(N - 1, -1, -1))
 
     def condensed(self, U: ca.MX, x0: ca.MX, E: ca.MX, R: ca.MX, p: ca.MX,
@@ -199,3 +206,18 @@ class HorizonResidual:
         Xs = ca.horzcat(x0, X[:, : self.N - 1])
         return ca.sum2(self._cost(Xs, U[: self.nu, :], p, dtau)) + self.sf.terminal_cost(
             X[:, self.N - 1], p)
+
+    def merit(self, U: ca.MX, x0: ca.MX, p: ca.MX, dtau: ca.MX) -> ca.MX:
+        """The augmented problem's cost of the rollout of ``U``: the corrector's merit.
+
+        ``Σ Δτ (L + b(x_k) - r_v 1ᵀv_k) + φ(x_N) + Δτ b(x_N)`` (the ``H_k`` of the module
+        docstring without the multiplier terms). On the dummies' manifold
+        (:meth:`.continuation.Continuation.condense`) it is the cost of
+        :func:`.problem.augmented_ocp` and its gradient in ``u`` is the ``u`` rows of
+        the single-shooting ``F``.
+        """
+        zero = ca.MX.zeros(self.nx, self.N)
+        X = self._fwd(x0, U, zero, p, dtau)
+        Xs = ca.horzcat(x0, X[:, : self.N - 1])
+        return ca.sum2(self._merit(Xs, U, p, dtau)) + self.sf.terminal_merit(
+            X[:, self.N - 1], p, dtau)

@@ -39,6 +39,13 @@ an optimum the Newton matrix may be indefinite, and the preconditioner is then
 still its exact inverse. Only the lower triangles of the symmetric ``P`` and
 ``R̄⁻¹`` are computed and passed on.
 
+**Levenberg–Marquardt shift.** ``R̄`` gets ``ρ I`` added at factorisation time
+(``ρ`` an input of the update, 0 by default): since the ``R_k`` are the diagonal
+blocks of the LQ problem's Hessian in ``δu``, the recursion then inverts
+``J_uu + ρ I`` — with the dummies eliminated as above, ``J + ρ P_u`` of the full
+unknowns, ``P_u`` the physical inputs' rows — which is what the update's products
+compute when the same ``ρ`` is given to them (:mod:`.update`).
+
 As a *right* preconditioner of the forward-difference GMRES it leaves the
 method matrix-free (every product still one ``F`` evaluation) and makes GMRES
 converge in one or two iterations wherever the quadratic model holds. ``R̄`` is
@@ -67,7 +74,7 @@ class RiccatiFunctions:
     their structural nonzeros.
     """
 
-    factor: ca.Function  # (P', x, ū, λ', p, Δτ) -> (P, A, B, R̄⁻¹, K)
+    factor: ca.Function  # (P', x, ū, λ', p, Δτ, ρ) -> (P, A, B, R̄⁻¹, K)
     terminal: ca.Function  # (x_N, p, Δτ) -> P_N
     backward: ca.Function  # (s', A, B, R̄⁻¹, K, ū, r) -> (s, κ)
     forward: ca.Function  # (δx, A, B, K, κ, ū, r) -> (δx', z)
@@ -82,6 +89,7 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     ub = ca.SX.sym("ubar", nb)
     lam = ca.SX.sym("lam_next", nx)
     dtau = ca.SX.sym("dtau")
+    rho = ca.SX.sym("rho")
     p = ocp.p
     u, v, mu = ub[:nu], ub[nu:nu + nd], ub[nu + nd:]
     H, x_next = hamiltonian(ocp, aug, x, ub, lam, dtau, integrator)
@@ -101,7 +109,7 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     Pn = ca.SX.sym("P_next", len(low))
     Pm = _symmetric(Pn, nx)
     PA, PB = Pm @ A, Pm @ B
-    Rbar = R + B.T @ PB + reg * ca.SX.eye(nu)
+    Rbar = R + B.T @ PB + (reg + rho) * ca.SX.eye(nu)
     G = S + B.T @ PA
     Lm, d = _ldl(Rbar)
     Linv = _forward_unit(Lm, ca.SX.eye(nu))
@@ -112,7 +120,7 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     K = -Linv.T @ Wt
     A_sp, B_sp = A.sparsity(), B.sparsity()
     low_u = _lower_indices(nu)
-    factor = ca.Function("ric_factor", [Pn, x, ub, lam, p, dtau],
+    factor = ca.Function("ric_factor", [Pn, x, ub, lam, p, dtau, rho],
                          [_entries(P, low), _nonzeros(A), _nonzeros(B), _entries(Rinv, low_u),
                           ca.vec(K)])
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
@@ -228,15 +236,18 @@ class RiccatiPreconditioner:
         self._fwd = rf.forward.mapaccum(N)
 
     def factorise(self, Xs: ca.MX, U: ca.MX, Lam: ca.MX, xN: ca.MX, p: ca.MX,
-                  dtau: ca.MX) -> list[ca.MX]:
+                  dtau: ca.MX, rho: ca.MX | float = 0.0) -> list[ca.MX]:
         """The factors at ``Xs = [x_0..x_{N-1}]``, ``Lam = [λ_1..λ_N]``, ``xN`` the last state.
+
+        ``rho`` shifts every ``R̄`` by ``ρ I``: the factors then invert ``J + ρ P_u``
+        (the Levenberg–Marquardt matrix of the physical inputs, module docstring).
 
         ``[A, B, R̄⁻¹, K]``, one column per stage in the order the recursion meets
         them (reversed: column ``r`` is stage ``N - 1 - r``).
         """
         rev = self._rev
         PN = self.rf.terminal(xN, p, dtau)
-        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau)
+        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau, rho)
         return [A, B, Ri, K]
 
     def apply(self, factors: list[ca.MX], U: ca.MX, r: ca.MX) -> ca.MX:

@@ -8,9 +8,11 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 3. ``b = -ζ F - (F_xt - F)/h``; ``A v = |v| (F(U + h v/|v|, x + hẋ, t + h) - F_xt)/h``
    (the step normalised, so that a large preconditioned direction keeps the
    difference in its linear range);
-4. ``k`` GMRES iterations for ``A U̇ = b`` from the previous ``U̇``, right-
-   preconditioned by the Riccati factorisation of the exact Newton matrix at
-   ``(U, x)`` (:mod:`.riccati`, factorised once per update);
+4. ``k`` GMRES iterations for ``(A + ρ P_u) U̇ = b`` from the previous ``U̇``,
+   right-preconditioned by the Riccati factorisation of the exact Newton matrix at
+   ``(U, x)`` shifted alike (:mod:`.riccati`, factorised once per update); ``P_u``
+   selects the physical inputs' rows and ``ρ ≥ 0`` is a Levenberg–Marquardt shift
+   (input ``rho``; ``ρ = 0`` is Ohtsuka's method);
 5. ``U ← U + Δt U̇`` (and ``X, Λ`` along their condensed directions).
 
 That is ``k + 3`` evaluations of ``F`` per update. With ``ẋ`` switched off and
@@ -36,12 +38,15 @@ from solvers.cgmres.residual import HorizonResidual
 from solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner
 
 UPDATE_INPUTS = ["U", "X", "Lam", "x", "p", "Udot0", "dtau", "dtau_h", "h", "zeta", "Dt",
-                 "xdot_on"]
+                 "xdot_on", "rho"]
 UPDATE_OUTPUTS = ["U_next", "Udot", "X_next", "Lam_next", "X_plan", "Lam_plan", "F_norm", "Fu_norm",
                   "gmres_residual", "cost"]
 #: what a product ``A v`` needs besides ``v`` (outputs of the "pre" piece); the last
 #: four only in multiple shooting
-PRODUCT_CONTEXT = ["U", "xh", "p", "dtau_h", "h", "Fxt", "E_scaled", "R_scaled", "Xxt", "Lxt"]
+PRODUCT_CONTEXT = ["U", "xh", "p", "dtau_h", "h", "Fxt", "rho", "E_scaled", "R_scaled", "Xxt",
+                   "Lxt"]
+#: how many of :data:`PRODUCT_CONTEXT` a single-shooting product needs
+SINGLE_CONTEXT = 7
 #: the other outputs of the "pre" piece (the update's outputs that do not depend on GMRES)
 PRE_OUTPUTS = ["b", "X_plan", "Lam_plan", "F_norm", "Fu_norm", "cost"]
 
@@ -56,6 +61,7 @@ class ProductContext:
     dtau_h: ca.MX
     h: ca.MX
     Fxt: ca.MX
+    rho: ca.MX  # Levenberg–Marquardt shift ρ of A + ρ P_u
     E_scaled: ca.MX  # (1 - hζ) E, multiple shooting
     R_scaled: ca.MX  # (1 - hζ) R
     Xxt: ca.MX
@@ -63,7 +69,7 @@ class ProductContext:
 
     @staticmethod
     def names(multiple: bool) -> list[str]:
-        return PRODUCT_CONTEXT if multiple else PRODUCT_CONTEXT[:6]
+        return PRODUCT_CONTEXT if multiple else PRODUCT_CONTEXT[:SINGLE_CONTEXT]
 
     def values(self, multiple: bool) -> list[ca.MX]:
         return [getattr(self, name) for name in self.names(multiple)]
@@ -100,14 +106,17 @@ class UpdateGraph:
         self.hr, self.nb, self.multiple, self.precondition = hr, nb, multiple, precondition
         N, nx, nu = hr.N, hr.nx, hr.nu
         self.n = nb * N
+        on_u = ca.DM.zeros(nb, N)
+        on_u[:nu, :] = 1
+        self._on_u = on_u  # P_u: the physical inputs' rows of a stage matrix
         U = ca.MX.sym("U", nb, N)
         X = ca.MX.sym("X", nx, N)
         Lam = ca.MX.sym("Lam", nx, N)
         x = ca.MX.sym("x", nx)
         p = ca.MX.sym("p", np_)
         Udot0 = ca.MX.sym("Udot0", nb, N)
-        dtau, dtau_h, h, zeta, Dt, xdot_on = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
-        self.inputs = [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on]
+        dtau, dtau_h, h, zeta, Dt, xdot_on, rho = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
+        self.inputs = [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on, rho]
         zero = ca.MX.zeros(nx, N)
         if multiple:
             Fu, E, R = hr.residuals(U, X, Lam, x, p, dtau)
@@ -125,7 +134,7 @@ class UpdateGraph:
         else:  # with ẋ switched off and Δτ unchanged (the corrector) F_xt is F itself
             same = ca.logic_and(xdot_on == 0, dtau_h == dtau)
             Fxt, Xxt, Lxt = _unless(same, hr, (Fu, Xb, Lb), U, xh, p, dtau_h)
-        self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, cE, cR, Xxt, Lxt)
+        self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, rho, cE, cR, Xxt, Lxt)
         self.b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, self.n, 1)
         self.Xb, self.Lb, self.Fu_norm = Xb, Lb, ca.norm_fro(Fu)
         self.F_norm = F_norm if multiple else self.Fu_norm
@@ -134,7 +143,7 @@ class UpdateGraph:
         if precondition == "riccati":
             self._ric = RiccatiPreconditioner(riccati, N, nx, nu, nb)
             self.factors = self._ric.factorise(ca.horzcat(x, Xb[:, : N - 1]), U, Lb,
-                                               Xb[:, N - 1], p, dtau)
+                                               Xb[:, N - 1], p, dtau, rho)
         elif precondition == "block":
             Xs = ca.horzcat(x, Xb[:, : N - 1])
             self.factors = [hr.sf.hess_diag.map(N)(Xs, U, Lb, p, dtau)]
@@ -147,7 +156,9 @@ class UpdateGraph:
         """``(A v, X̂, Λ̂)``: the product and the condensed states and costates along ``v``.
 
         The difference step is ``h`` in norm whatever ``|v|`` (a preconditioned
-        direction can be large): ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h``. The
+        direction can be large): ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h + ρ P_u v``,
+        with ``P_u`` the projection on the physical inputs' rows and ``ρ`` the
+        Levenberg–Marquardt shift (input ``rho``, 0 for the plain method). The
         multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
         """
         hr, nb = self.hr, self.nb
@@ -156,7 +167,8 @@ class UpdateGraph:
         scale = ca.if_else(nv > 1e-300, nv, 1)
         Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * ca.reshape(v, nb, N), ctx.xh,
                                   ctx.E_scaled, ctx.R_scaled, ctx.p, ctx.dtau_h)
-        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h), self.n, 1)
+        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h) + ctx.rho * self._on_u * ca.reshape(
+            v, nb, N), self.n, 1)
         return Av, ctx.Xxt + scale * (Xv - ctx.Xxt), ctx.Lxt + scale * (Lv - ctx.Lxt)
 
     def precond(self, factors: list[ca.MX], U: ca.MX, v: ca.MX) -> ca.MX:
@@ -283,3 +295,14 @@ def build_residual(hr: HorizonResidual, nb: int, np_: int, multiple: bool,
     out = hr.condensed(U, x, zero, zero, p, dtau)
     return ca.Function(name, [U, x, p, dtau], list(out), ["U", "x", "p", "dtau"],
                        ["Fu", "X", "Lam"])
+
+
+def build_merit(hr: HorizonResidual, nb: int, np_: int, name: str) -> ca.Function:
+    """``(U, x, p, dtau) -> J``: the augmented cost of the rollout of ``U`` (the merit of
+    the corrector's line search, :meth:`.residual.HorizonResidual.merit`)."""
+    U = ca.MX.sym("U", nb, hr.N)
+    x = ca.MX.sym("x", hr.nx)
+    p = ca.MX.sym("p", np_)
+    dtau = ca.MX.sym("dtau")
+    return ca.Function(name, [U, x, p, dtau], [hr.merit(U, x, p, dtau)],
+                       ["U", "x", "p", "dtau"], ["J"])
