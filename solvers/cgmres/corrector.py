@@ -17,6 +17,9 @@ from mpcbench.transcription import Transcription
 from solvers.cgmres.continuation import Continuation
 from solvers.cgmres.options import CgmresOptions
 
+#: relative rounding level of the cost merit (a few hundred ulps of ``J``)
+ROUNDOFF = 1e-13
+
 
 class Corrector:
     """Corrects a plan at a measured state (``mode = "corrector"``)."""
@@ -121,9 +124,29 @@ class Corrector:
         if out.get("cost", 0.0) is None:  # the cost of the corrected plan, once
             out["cost"] = self.nlp.cost(np.vstack([x0, out["Xb"].T]), cur["U"][: k.nu].T,
                                         x0, p)
+        if F_cur is None:  # no update allowed
+            F_cur = k.residual(cur, x0, p)[0]
         extras["F_norm"] = float(F_cur)
         extras["lm_shift"] = float(rho)
         return out, cur, n_upd, t_upd
+
+    def clip_step(self, U: np.ndarray, U_new: np.ndarray) -> np.ndarray:
+        """``boundary_rule = "clip"``: each bounded input moves at most the fraction
+        ``τ`` (``boundary_fraction``) of its own distance to the bound it approaches.
+
+        Unlike the scaled step of :meth:`max_step`, one input close to its bound does
+        not shorten the step of all others (a bent, projected step; the line search
+        checks the decrease along the step actually taken).
+        """
+        idx = list(self.k.aug.bounded_u)
+        if not idx:
+            return U_new
+        tau = min(self.opts.boundary_fraction, 1.0)
+        lo, hi = self.k.ocp.u_lb[idx][:, None], self.k.ocp.u_ub[idx][:, None]
+        u = U[idx]
+        out = U_new.copy()
+        out[idx] = np.clip(U_new[idx], u - tau * (u - lo), u + tau * (hi - u))
+        return out
 
     def _merit(self, plan: dict[str, Any], x0: np.ndarray,
                p: np.ndarray) -> tuple[float, np.ndarray] | None:
@@ -141,13 +164,19 @@ class Corrector:
         ``‖F‖``, the lowest found. ``merit = "cost"``: the first that satisfies Armijo's
         condition ``J(α) ≤ J + 10⁻⁴ α ∇Jᵀd`` on the augmented cost ``J``
         (:meth:`.continuation.Continuation.merit`, whose gradient on the dummies'
-        manifold is the ``u`` rows of ``F``), provided ``d`` descends (``∇Jᵀd < 0``).
+        manifold is the ``u`` rows of ``F``), provided ``d`` descends (``∇Jᵀd < 0``),
+        relaxed by the cost's rounding level ``ROUNDOFF·max(1, |J|)``; a step whose
+        predicted decrease is below that level (the residual left in stiff
+        directions, e.g. an input a hair from its bound, where ``∇Jᵀd`` is ``‖F‖²``
+        over a huge curvature) is accepted when it lowers ``‖F‖`` without raising
+        ``J`` beyond that level, as in Ipopt's line search.
         ``None`` when no step is accepted; otherwise ``(plan, ‖F‖, X, Λ, ‖H_ū‖,
         merit, undamped)`` of the accepted plan, ``undamped`` when it took the
         first step tried.
         """
         nu = self.k.nu
-        alpha = self.max_step(cur["U"], new["U"])
+        clip = self.opts.boundary_rule == "clip"
+        alpha = 1.0 if clip else self.max_step(cur["U"], new["U"])
         slope = 0.0
         if merit is not None:
             slope = float(np.sum(merit[1][:nu] * (new["U"][:nu] - cur["U"][:nu])))
@@ -157,6 +186,8 @@ class Corrector:
         first = alpha
         while True:
             plan = {key: cur[key] + alpha * (new[key] - cur[key]) for key in ("U", "X", "Lam")}
+            if clip:
+                plan["U"] = self.clip_step(cur["U"], plan["U"])
             if self.opts.saturation == "condensed":
                 plan["U"] = self.k.condense(plan["U"], cur["t"])
             plan.update(Udot=new["Udot"], t=cur["t"])
@@ -169,7 +200,13 @@ class Corrector:
                     return best
             else:
                 value = self.k.merit(plan["U"], x0, p, cur["t"])
-                if np.isfinite(F_t) and value <= merit[0] + 1e-4 * alpha * slope:
+                noise = ROUNDOFF * max(1.0, abs(merit[0]))
+                taken = float(np.sum(merit[1][:nu] * (plan["U"][:nu] - cur["U"][:nu])))
+                if -taken > noise:  # the cost resolves the step: Armijo
+                    ok = value <= merit[0] + 1e-4 * taken + noise
+                else:  # below the cost's rounding: ‖F‖ decides, the cost must not grow
+                    ok = F_t < F_cur and value <= merit[0] + noise
+                if np.isfinite(F_t) and ok:
                     return plan, F_t, Xb, Lb, Fu, (value, G), alpha == first
             if not alpha > 0.1:
                 return None

@@ -4,8 +4,10 @@
 ``init = "ipopt"`` solves the C/GMRES problem itself — the common NLP with the
 dummy-input and state-barrier terms eliminated, :func:`.problem.augmented_ocp` —
 once with Ipopt from the closed loop's guess and then polishes with Newton–GMRES;
-``init = "newton"`` runs Newton–GMRES from the guess only (``ẋ = 0``, ``ζ = 1/Δt``:
-the update is then an inexact Newton step), with step halving on ``‖F‖`` growth.
+``init = "newton"`` runs Newton–GMRES from the guess only. Either way the
+Newton–GMRES iterations are the corrector's (:mod:`.corrector`: its shift, line
+search and saturation treatment), from the unshifted plan, up to ``init_iter`` of
+them or ``‖F‖ ≤ init_tol``.
 
 **Re-solve** when the corrector stalls (``‖F‖ > reinit_tol``): Ipopt warm-started
 from the plan, then the same polish; the better of the two plans is kept.
@@ -21,6 +23,7 @@ import numpy as np
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 from solvers.cgmres.continuation import Continuation
+from solvers.cgmres.corrector import Corrector
 from solvers.cgmres.options import CgmresOptions
 from solvers.cgmres.problem import augmented_ocp
 
@@ -28,8 +31,9 @@ from solvers.cgmres.problem import augmented_ocp
 class Initialiser:
     """Plans for the continuation: from a guess (Ipopt or Newton–GMRES) and re-solves."""
 
-    def __init__(self, kernel: Continuation, nlp: Transcription, opts: CgmresOptions):
-        self.k, self.nlp, self.opts = kernel, nlp, opts
+    def __init__(self, kernel: Continuation, nlp: Transcription, opts: CgmresOptions,
+                 corrector: Corrector):
+        self.k, self.nlp, self.opts, self.corrector = kernel, nlp, opts, corrector
         self._ipopt: Any = None
 
     def ipopt_plan(self, x0: np.ndarray, p: np.ndarray, guess: Solution | None) -> np.ndarray:
@@ -61,25 +65,9 @@ class Initialiser:
             U = self.ipopt_plan(x0, p, Solution(X=self.nlp.simulate(x0, U, p), U=U,
                                                  status=Status.SUCCESS))
         st = self.k.state_from(U, x0, p)
-        iters = 0
-        step = self.k.Dt
-        res = self.k.update(st, x0, p, 1.0 / self.k.Dt, step, 0.0, 0.0)
-        for _ in range(self.opts.init_iter):
-            if res["F_norm"] < self.opts.init_tol:
-                break
-            trial = {"U": res["U"], "X": res["X"], "Lam": res["Lam"],
-                     "Udot": np.zeros_like(st["U"]), "t": 0.0}
-            new = self.k.update(trial, x0, p, 1.0 / self.k.Dt, self.k.Dt, 0.0, 0.0)
-            iters += 1
-            if np.isfinite(new["F_norm"]) and new["F_norm"] < res["F_norm"]:
-                st, res = trial, new
-            else:  # damp: retry the Newton direction with half the step
-                step /= 2
-                if step < 1e-3 * self.k.Dt:
-                    break
-                st2 = dict(st)
-                res = self.k.update(st2, x0, p, 1.0 / self.k.Dt, step, 0.0, 0.0)
-        return dict(st, fresh=True), iters
+        _, plan, iters, _ = self.corrector.correct(st, x0, p, {}, self.opts.init_iter,
+                                                   self.opts.init_tol)
+        return dict(plan, fresh=True), iters
 
     # ------------------------------------------------------------------ solve
 

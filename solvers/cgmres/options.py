@@ -20,8 +20,24 @@ def _never(value: Any) -> Any:
     return None if value == "never" else value
 
 
+#: the ``pure`` preset: C/GMRES alone from the first step on (options given beside
+#: ``preset`` win)
+PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "condensed",
+                        "merit": "cost", "boundary_rule": "clip", "lm_shift": 1e-3,
+                        "newton_iter": 150}
+
+
 class CgmresOptions(BackendOptions):
     """C/GMRES settings (see :mod:`solvers.cgmres.solver` for the method)."""
+
+    preset: Literal["assisted", "pure"] = "assisted"
+    """``assisted``: the field defaults below, an Ipopt solve initialises the
+    continuation and re-solves whenever the corrected ``‖F‖`` stays above
+    ``reinit_tol``. ``pure``: no other solver at all — initialisation by
+    Newton–GMRES, no re-solve, and a corrector that is a descent method (condensed
+    saturation, cost merit, clipped steps, Levenberg–Marquardt shift ``1e-3``, up to
+    150 updates per call: :data:`PURE`); options given beside it override these. The variants
+    ``cgmres:single-pure`` and ``cgmres:multiple-pure`` select it."""
 
     k: int = Field(3, ge=1)
     """GMRES iterations per update (with the Riccati preconditioner 1–3 suffice)."""
@@ -106,6 +122,13 @@ class CgmresOptions(BackendOptions):
     tracked one folds."""
     lm_max: float = Field(1e2, gt=0)
     """Corrector: largest ``ρ`` a rejected step is retried with (``lm_shift > 0``)."""
+    boundary_rule: Literal["scale", "clip"] = "scale"
+    """Corrector: how a step keeps the unknowns inside their bounds. ``scale``: the
+    whole step is shortened to the fraction-to-the-boundary length of its most
+    constrained component (``boundary_fraction``, ``boundary_inputs``); ``clip``:
+    each bounded input moves at most that fraction of its own distance to its bound
+    and the others take their full step (needs ``saturation = "condensed"``, in
+    which the dummies follow the inputs)."""
     boundary_inputs: bool = False
     """Corrector: apply the fraction-to-the-boundary rule to the bounded inputs too."""
     compiled: bool | None = None
@@ -114,10 +137,21 @@ class CgmresOptions(BackendOptions):
     update graph of :mod:`solvers.cgmres.update` in CasADi's VM; ``none``: as the
     transcription is."""
 
+    @model_validator(mode="before")
+    @classmethod
+    def _preset(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("preset") == "pure":
+            return {**PURE, **data}
+        return data
+
     @model_validator(mode="after")
     def _consistent(self) -> CgmresOptions:
         if self.merit == "cost" and self.saturation != "condensed":
             raise OptionError("merit", f"got {self.merit!r} with saturation = "
                               f"{self.saturation!r}", "merit = 'cost' needs saturation = "
                               "'condensed' (F is the cost's gradient only there)")
+        if self.boundary_rule == "clip" and self.saturation != "condensed":
+            raise OptionError("boundary_rule", f"got {self.boundary_rule!r} with saturation "
+                              f"= {self.saturation!r}", "boundary_rule = 'clip' needs "
+                              "saturation = 'condensed' (the dummies must follow the inputs)")
         return self

@@ -65,7 +65,8 @@ class CgmresSolver(Backend):
     """
 
     family = "cgmres"
-    variants = ("single", "multiple")
+    #: ``*-pure``: the ``pure`` preset (:class:`~solvers.cgmres.options.CgmresOptions`)
+    variants = ("single", "multiple", "single-pure", "multiple-pure")
     description = "C/GMRES continuation (Ohtsuka 2004), whole update compiled to C"
     Options = CgmresOptions
     capabilities = Capabilities(
@@ -77,14 +78,23 @@ class CgmresSolver(Backend):
 
     def __init__(self, variant: str = "single"):
         super().__init__(variant)
-        self.multiple = self.variant == "multiple"
+        self.shooting = self.variant.removesuffix("-pure")
+        self.multiple = self.shooting == "multiple"
         self._state: dict[str, Any] | None = None
+
+    @classmethod
+    def parse_options(cls, options: Any, name: str | None = None) -> CgmresOptions:
+        """The options, with ``preset = "pure"`` under them for a ``*-pure`` variant."""
+        options = dict(options or {})
+        if name is not None and name.endswith("-pure"):
+            options.setdefault("preset", "pure")
+        return super().parse_options(options, name)
 
     # ------------------------------------------------------------------ setup
     def prepare(self, transcription: Transcription, opts: CgmresOptions) -> None:
-        self.kernel = Continuation(transcription, opts, self.variant)
-        self.initialiser = Initialiser(self.kernel, transcription, opts)
+        self.kernel = Continuation(transcription, opts, self.shooting)
         self.corrector = Corrector(self.kernel, transcription, opts)
+        self.initialiser = Initialiser(self.kernel, transcription, opts, self.corrector)
         self._state = None
 
     def reset(self) -> None:
