@@ -104,8 +104,10 @@ def test_fdgmres_solves_small_system_exactly():
     np.testing.assert_allclose(np.asarray(sol0).ravel(), x0, atol=1e-12)
 
 
-def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
-    """``M`` from the Riccati recursion equals ``(∂F/∂U)^{-1}`` (F differenced centrally)."""
+@pytest.mark.parametrize("rho", [0.0, 0.3])
+def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp, rho):
+    """``M`` from the Riccati recursion equals ``(∂F/∂U + ρ P_u)^{-1}`` (F differenced
+    centrally; ``P_u`` the physical inputs' rows, ``ρ`` the Levenberg–Marquardt shift)."""
     s = _solver(nlp, "single")
     kn = s.kernel
     rng = np.random.default_rng(3)
@@ -128,10 +130,11 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
     zero = ca.MX.zeros(kn.nx, kn.N)
     _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), kn.ocp.dt)
     factors = pc.factorise(ca.horzcat(xs, Xn[:, : kn.N - 1]), Um, Lam, Xn[:, kn.N - 1],
-                           ca.MX(0, 1), kn.ocp.dt)
+                           ca.MX(0, 1), kn.ocp.dt, rho)
     apply = ca.Function("apply", [Um, xs, r], [pc.apply(factors, Um, r)])
     Mmat = np.column_stack([np.asarray(apply(Ub, x0, e)).ravel() for e in np.eye(n)])
-    np.testing.assert_allclose(Mmat @ J, np.eye(n), atol=1e-5)
+    Pu = np.diag((np.arange(n) % kn.nb < kn.nu).astype(float))
+    np.testing.assert_allclose(Mmat @ (J + rho * Pu), np.eye(n), atol=1e-5)
 
 
 @pytest.mark.parametrize(("variant", "precondition"),
@@ -139,7 +142,8 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp):
                           ("multiple", "block")])
 def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, precondition):
     """The update with its GMRES loop in C (``native``) computes what the unrolled CasADi
-    graph computes in CasADi's virtual machine (another implementation of the same steps)."""
+    graph computes in CasADi's virtual machine (another implementation of the same steps),
+    with a Levenberg–Marquardt shift ``ρ = 0.05``."""
     rng = np.random.default_rng(5)
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
     outs = []
@@ -151,7 +155,7 @@ def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, preco
         X = st["X"] * (1 + 1e-3 * rng.standard_normal(st["X"].shape))  # E ≠ 0
         Udot0 = 1e-3 * rng.standard_normal(st["U"].shape)
         outs.append(kn.update_call.arrays(st["U"], X, st["Lam"], x0, kn.ocp.p_default, Udot0,
-                                         kn.ocp.dt, kn.ocp.dt, s.opts.h, kn.zeta, kn.Dt, 1.0, 0.0))
+                                         kn.ocp.dt, kn.ocp.dt, s.opts.h, kn.zeta, kn.Dt, 1.0, 0.05))
         rng = np.random.default_rng(5)  # the same inputs for the second implementation
     native, graph = outs
     F_norm = float(graph[6].item())

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from mpcbench.codegen import VECTOR_FLAGS
@@ -56,10 +57,15 @@ class Continuation:
                                   riccati)
         if funs is None:  # no compiler: the unrolled graph in CasADi's virtual machine
             funs = [build_update(graph, opts.k, "cg_update"), *others]
+        self._dyn = ca.Function("cg_dynamics", [ocp.x, ocp.u, ocp.p], [ocp.f])
         self.update_fn, self.residual_fn, self.rollout_fn, self.merit_fn = funs
         # the closed loop calls these through bound buffers (no DM conversion)
         self.update_call, self.residual_call, self.rollout_call, self.merit_call = (
             FastCall(f) for f in funs)
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``f(x, u, p)`` of the OCP (the predictor's state prediction)."""
+        return np.asarray(self._dyn(x, u, p), dtype=float).reshape(-1)
 
     def dtau(self, t: float) -> float:
         """Interval length ``T(t) / N`` of the (fixed or growing) horizon at time ``t``."""

@@ -65,6 +65,10 @@ class CgmresOptions(BackendOptions):
     mode: Literal["corrector", "predictor"] = "corrector"
     """``corrector``: correct the shifted plan at the measured state by Newton–GMRES
     updates; ``predictor``: Ohtsuka's original one continuation update per call."""
+    substeps: int = Field(1, ge=1)
+    """Predictor: continuation updates per call, each over ``Δt / substeps``, the
+    state predicted along ``ẋ = f(x, u_0)`` between them (several updates per
+    sampling period)."""
     init: Literal["ipopt", "newton"] = "ipopt"
     """Initialisation: solve the C/GMRES problem by Ipopt once, then polish by
     Newton–GMRES (``ipopt``), or Newton–GMRES from the guess only (``newton``)."""

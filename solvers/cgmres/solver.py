@@ -17,7 +17,9 @@ Two ways of running the continuation (option ``mode``):
 ``"predictor"``
     Ohtsuka's original scheme: the call returns the plan ``U(t_k)`` prepared at the
     previous call, reports ``‖F(U(t_k), x_k)‖``, then performs one update
-    ``U(t_{k+1}) = U(t_k) + Δt U̇`` with ``dF/dt = -ζF`` and ``ẋ = f(x, u_0)``.
+    ``U(t_{k+1}) = U(t_k) + Δt U̇`` with ``dF/dt = -ζF`` and ``ẋ = f(x, u_0)`` (or
+    ``substeps`` updates over ``Δt / substeps`` each, the state predicted between
+    them).
 
 **Initialisation** (first call, after :meth:`reset` and after a divergence) and the
 **re-solve when the corrector stalls** (where the tracked local optimum folds, a robot
@@ -123,8 +125,8 @@ class CgmresSolver(Backend):
                 out, plan = self.initialiser.reinit(out, plan, x0, p, extras)
         else:
             t0 = time.perf_counter()
-            out = k.update(st, x0, p, k.zeta, k.Dt, 1.0, st["t"])
-            t_upd, n_upd, plan = time.perf_counter() - t0, 1, st
+            out = self._predict(st, x0, p)
+            t_upd, n_upd, plan = time.perf_counter() - t0, self.opts.substeps, st
             extras["F_norm"] = out["F_norm"]
         extras.update(update_time=t_upd / n_upd, updates=float(n_upd),
                       Fu_norm=float(out["Fu_norm"]), gmres_residual=float(out["res"]))
@@ -148,6 +150,28 @@ class CgmresSolver(Backend):
             extras=extras,
         )
 
+
+    def _predict(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
+        """Predictor mode: ``substeps`` continuation updates over ``Δt`` from ``(st, x0)``.
+
+        Each integrates ``dF/dt = -ζF`` over ``Δt / substeps``; between them the state
+        is predicted along ``ẋ = f(x, u_0)`` (explicit Euler). The result carries the
+        plan's own outputs (``‖F‖``, trajectories, cost of ``st`` at ``x0``) and the
+        unknowns after the last update.
+        """
+        k, m = self.kernel, self.opts.substeps
+        dt = k.Dt / m
+        cur, x, t = st, x0, st["t"]
+        first: dict[str, Any] | None = None
+        for j in range(m):
+            res = k.update(cur, x, p, k.zeta, dt, 1.0, t)
+            first = res if first is None else first
+            if j + 1 < m:
+                x = x + dt * k.dynamics(x, cur["U"][: k.nu, 0], p)
+                t += dt
+                cur = {"U": res["U"], "X": res["X"], "Lam": res["Lam"], "Udot": res["Udot"],
+                       "t": t}
+        return dict(first, U=res["U"], X=res["X"], Lam=res["Lam"], Udot=res["Udot"])
 
     def _failed(self, x0: np.ndarray, guess: Solution | None, status: Status,
                 extras: dict[str, Any], st: dict[str, Any] | None = None) -> Solution:
