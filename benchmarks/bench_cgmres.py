@@ -16,16 +16,21 @@ default corrector mode at a converged point without shift (one update, which
 finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
 times (several updates, occasional Ipopt re-solves) are in the run traces.
 
-Part 2 (``--closed-loop``) runs the default backend (single shooting, corrector
-mode, N = 30, k = 3) for ``--steps`` closed-loop steps on every thesis scenario
-(1D: Table 5.1, 2D: Table 5.2) and prints per-update and per-step medians, the
-updates per step and ‖F‖ (the target "≤ 1 ms per update" is read off this table).
+Part 2 (``--held``) calls each backend of ``--solvers`` (default: Ipopt-assisted and
+pure, single and multiple shooting, N = 30) ``--steps`` times at the held initial
+state of 1D ``1S``; part 3 (``--closed-loop``) runs them for ``--steps`` closed-loop
+steps on every thesis scenario (1D: Table 5.1, 2D: Table 5.2). Both print the
+median CPU time per update (each call's process CPU time over its updates, so an
+Ipopt re-solve counts in the call it helped) and per step, the updates per step,
+‖F‖ median and maximum and the assisted steps (the target "≤ 1 ms per update" is read
+off these tables); the initialisation call is left out.
 
 Usage::
 
     python benchmarks/bench_cgmres.py [--N 20 30 50] [--k 5 10 20] [--reps 300]
                                       [--precondition riccati none]
-    python benchmarks/bench_cgmres.py --closed-loop [--steps 60]
+    python benchmarks/bench_cgmres.py --held [--closed-loop] [--steps 60]
+                                      [--solvers cgmres:single cgmres:single-pure ...]
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ import numpy as np
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.metrics import assisted_metrics
 from mpcbench.transcription import Transcription
 from solvers.cgmres import CgmresSolver
 
@@ -96,24 +102,86 @@ def bench(N: int, k: int, variant: str, reps: int,
 
 THESIS_SCENARIOS = {"1d": ["none", "1S", "2S", "1SA", "2SA"],
                     "2d": ["none", "1S", "1SA", "2SA"]}
+#: the C/GMRES backends parts 2 and 3 compare: Ipopt-assisted and pure, both variants
+SOLVERS = ["cgmres:single", "cgmres:single-pure", "cgmres:multiple", "cgmres:multiple-pure"]
 
 
-def closed_loop_rows(steps: int, seed: int = 0) -> list[dict[str, float | str]]:
-    """Per-update time of the default backend in a short closed loop per scenario."""
-    rows: list[dict[str, float | str]] = []
-    for network, scenarios in THESIS_SCENARIOS.items():
-        for scenario in scenarios:
-            problem = registry.formulation("canal", network=network).build(scenario)
-            nlp = Transcription(problem.ocp)
-            s = CgmresSolver("single")
-            s.setup(nlp, {})
-            body = run_closed_loop(problem, s, nlp, seed=seed, steps=steps).iloc[1:]
-            rows.append({"network": network, "scenario": scenario,
-                         "update_ms": 1e3 * float(body["extra_update_time"].median()),
-                         "updates": float(body["extra_updates"].mean()),
-                         "step_ms": 1e3 * float(body["solve_time"].median()),
-                         "F_median": float(body["extra_F_norm"].median())})
+class CpuClock:
+    """Wraps a backend's ``solve`` to record the process CPU time of every call."""
+
+    def __init__(self, solver: CgmresSolver):
+        self.times: list[float] = []
+        self._solve = solver.solve
+        solver.solve = self  # type: ignore[method-assign]
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.process_time()
+        sol = self._solve(*args, **kwargs)
+        self.times.append(time.process_time() - t0)
+        return sol
+
+
+def _backend(name: str, problem) -> tuple[CgmresSolver, Transcription, CpuClock]:
+    nlp = Transcription(problem.ocp)
+    s = registry.solver(name)
+    s.setup(nlp, {})
+    return s, nlp, CpuClock(s)
+
+
+def _row(name: str, where: str, cpu: list[float], updates: np.ndarray, F: np.ndarray,
+         assisted: int) -> dict[str, float | str]:
+    """Per-update CPU time (each call's CPU time over its updates) and ‖F‖ statistics."""
+    per_update = np.asarray(cpu) / np.maximum(updates, 1)
+    return {"solver": name, "where": where, "update_cpu_ms": 1e3 * float(np.median(per_update)),
+            "step_cpu_ms": 1e3 * float(np.median(cpu)), "updates": float(np.mean(updates)),
+            "F_median": float(np.median(F)), "F_max": float(np.max(F)), "assisted": assisted}
+
+
+def held_rows(steps: int, solvers: list[str]) -> list[dict[str, float | str]]:
+    """State held: ``steps`` calls at the initial state of 1D ``1S`` (the first call, the
+    initialisation, left out of the statistics)."""
+    rows = []
+    problem = registry.formulation("canal", network="1d").build("1S")
+    x0 = np.asarray(problem.estimator.reset(problem.plant), dtype=float)
+    for name in solvers:
+        s, _, clock = _backend(name, problem)
+        sols = [s.solve(x0, None, None) for _ in range(steps + 1)][1:]
+        rows.append(_row(name, "1d 1S held", clock.times[1:],
+                         np.array([sol.extras["updates"] for sol in sols]),
+                         np.array([sol.extras["F_norm"] for sol in sols]),
+                         sum(int(sol.extras.get("assisted", 0)) for sol in sols)))
     return rows
+
+
+def closed_loop_rows(steps: int, solvers: list[str], runs: list[str] | None = None,
+                     seed: int = 0) -> list[dict[str, float | str]]:
+    """Per-update CPU time and ‖F‖ of each backend in a short closed loop per scenario
+    (``runs``: ``"network:scenario"`` names, default every thesis scenario; the first
+    step, the initialisation, left out)."""
+    rows: list[dict[str, float | str]] = []
+    runs = runs or [f"{net}:{sc}" for net, scs in THESIS_SCENARIOS.items() for sc in scs]
+    for run in runs:
+        network, _, scenario = run.partition(":")
+        problem = registry.formulation("canal", network=network).build(scenario)
+        for name in solvers:
+            s, nlp, clock = _backend(name, problem)
+            trace = run_closed_loop(problem, s, nlp, seed=seed, steps=steps)
+            body = trace.iloc[1:]
+            assisted = assisted_metrics(trace)["assisted_steps"]
+            rows.append(_row(name, f"{network} {scenario}", clock.times[1:],
+                             body["extra_updates"].to_numpy(),
+                             body["extra_F_norm"].to_numpy(), assisted))
+    return rows
+
+
+def _print_rows(rows: list[dict[str, float | str]]) -> None:
+    print("| backend | run | CPU per update (ms, median) | CPU per step (ms, median) | "
+          "updates per step (mean) | ‖F‖ median | ‖F‖ max | assisted steps |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['solver']} | {r['where']} | {r['update_cpu_ms']:.3f} | "
+              f"{r['step_cpu_ms']:.2f} | {r['updates']:.1f} | {r['F_median']:.1e} | "
+              f"{r['F_max']:.1e} | {r['assisted']} |", flush=True)
 
 
 def main() -> None:
@@ -125,19 +193,25 @@ def main() -> None:
     ap.add_argument("--precondition", nargs="+", default=["riccati"],
                     choices=["riccati", "block", "none"])
     ap.add_argument("--closed-loop", action="store_true",
-                    help="per-update time in a short closed loop on every thesis scenario")
+                    help="per-update CPU time and ‖F‖ in a short closed loop on every thesis "
+                         "scenario")
+    ap.add_argument("--held", action="store_true",
+                    help="per-update CPU time and ‖F‖ with the state held (1D 1S)")
+    ap.add_argument("--solvers", nargs="+", default=SOLVERS,
+                    help="backends of --closed-loop and --held")
+    ap.add_argument("--scenarios", nargs="+", default=None, metavar="NETWORK:SCENARIO",
+                    help="runs of --closed-loop, e.g. 1d:1S 2d:2SA (default: every thesis "
+                         "scenario)")
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--cpu", type=int, default=None,
                     help="CPU to pin the run to (default: the highest-numbered one)")
     args = ap.parse_args()
     print(f"pinned to CPU {pin_to_cpu(args.cpu)}")
-    if args.closed_loop:
-        print("| network | scenario | update ms (median) | updates per step (mean) | "
-              "step ms (median) | ‖F‖ median |")
-        print("|---|---|---|---|---|---|")
-        for r in closed_loop_rows(args.steps):
-            print(f"| {r['network']} | {r['scenario']} | {r['update_ms']:.3f} | "
-                  f"{r['updates']:.2f} | {r['step_ms']:.2f} | {r['F_median']:.1e} |", flush=True)
+    if args.held or args.closed_loop:
+        rows = held_rows(args.steps, args.solvers) if args.held else []
+        if args.closed_loop:
+            rows += closed_loop_rows(args.steps, args.solvers, args.scenarios)
+        _print_rows(rows)
         return
     print("| variant | preconditioner | N | k | F eval (µs) | update (µs) | update/((k+3)F) "
           "| F in C (µs) | update in C (µs) | ratio in C | solve() (µs) |")
