@@ -124,6 +124,15 @@ class Continuation:
         U[self.nu + self.nd:] = self.dtau(t) * self.opts.r_v / (2 * v)
         return U
 
+    def on_rollout(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
+        """``st`` with its states and costates replaced by the rollout of its ``U``.
+
+        In multiple shooting the defects ``E`` and ``R`` then vanish and ``F`` is the
+        single-shooting residual of ``U``; single shooting ignores ``X, Λ`` anyway.
+        """
+        _, X, Lam = self.rollout_call.arrays(st["U"], x0, p, self.dtau(st["t"]))
+        return dict(st, X=X, Lam=Lam)
+
     def state_from(self, U: np.ndarray, x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
         Ub = self.unknowns(U)
         _, X, Lam = self.rollout_call.arrays(Ub, x0, p, self.dtau(0.0))

@@ -95,6 +95,8 @@ class Corrector:
                         for key in ("U", "X", "Lam")})
         if opts.saturation == "condensed":
             cur["U"] = k.condense(cur["U"], cur["t"])
+        if opts.merit == "cost" and k.multiple:
+            cur = k.on_rollout(cur, x0, p)
         merit = self._merit(cur, x0, p)
         rho = opts.lm_shift
         while n_upd < iterations:
@@ -164,7 +166,9 @@ class Corrector:
         ``‖F‖``, the lowest found. ``merit = "cost"``: the first that satisfies Armijo's
         condition ``J(α) ≤ J + 10⁻⁴ α ∇Jᵀd`` on the augmented cost ``J``
         (:meth:`.continuation.Continuation.merit`, whose gradient on the dummies'
-        manifold is the ``u`` rows of ``F``), provided ``d`` descends (``∇Jᵀd < 0``),
+        manifold is the ``u`` rows of ``F``), provided ``d`` descends (``∇Jᵀd < 0``;
+        the merit is the cost of the rollout of ``U``, so in multiple shooting every
+        trial has its ``X, Λ`` put on that rollout, :meth:`.continuation.Continuation.on_rollout`),
         relaxed by the cost's rounding level ``ROUNDOFF·max(1, |J|)``; a step whose
         predicted decrease is below that level (the residual left in stiff
         directions, e.g. an input a hair from its bound, where ``∇Jᵀd`` is ``‖F‖²``
@@ -191,6 +195,8 @@ class Corrector:
             if self.opts.saturation == "condensed":
                 plan["U"] = self.k.condense(plan["U"], cur["t"])
             plan.update(Udot=new["Udot"], t=cur["t"])
+            if merit is not None and self.k.multiple:
+                plan = self.k.on_rollout(plan, x0, p)
             F_t, Xb, Lb, Fu, G = self.k.residual_parts(plan, x0, p)
             extras["step"] = alpha
             if merit is None:

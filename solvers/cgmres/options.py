@@ -123,7 +123,8 @@ class CgmresOptions(BackendOptions):
     folds); ``cost``: the augmented problem's cost, Armijo's rule along the step
     (needs ``saturation = "condensed"``, on whose manifold ``F`` is that cost's
     gradient): a descent method, which slides to a neighbouring optimum where the
-    tracked one folds."""
+    tracked one folds. The cost is that of the rollout of the inputs, so multiple
+    shooting then keeps its states and costates on that rollout (zero defects)."""
     lm_max: float = Field(1e2, gt=0)
     """Corrector: largest ``ρ`` a rejected step is retried with (``lm_shift > 0``)."""
     boundary_rule: Literal["scale", "clip"] = "scale"
