@@ -1,9 +1,14 @@
 """The C/GMRES corrector: Newton–GMRES updates of the shifted plan at the measured state.
 
 Each update is the compiled continuation update with ``ẋ = 0`` (one inexact Newton
-step on ``F(·, x_k) = 0`` when ``ζΔt = 1``), followed by one ``F`` evaluation for a
-step-halving line search on ``‖F‖`` and a fraction-to-the-boundary rule on the
-dummies (:meth:`Corrector.max_step`).
+step on ``F(·, x_k) = 0`` when ``ζΔt = 1``), optionally shifted by a
+Levenberg–Marquardt ``ρ``, followed by a backtracking line search: on ``‖F‖``
+(default) or, for pure C/GMRES, Armijo's rule on the augmented cost, whose gradient
+``F`` is once the dummies are condensed onto their manifold — a descent method that
+follows the tracked optimum and, where it folds, slides to the neighbouring one
+(``docs/cgmres.md``). Steps keep the unknowns inside their bounds by a
+fraction-to-the-boundary rule, scaled (:meth:`Corrector.max_step`) or clipped per
+input (:meth:`Corrector.clip_step`).
 """
 
 from __future__ import annotations

@@ -211,7 +211,8 @@ class HorizonResidual:
         """The augmented problem's cost of the rollout of ``U``: the corrector's merit.
 
         ``Σ Δτ (L + b(x_k) - r_v 1ᵀv_k) + φ(x_N) + Δτ b(x_N)`` (the ``H_k`` of the module
-        docstring without the multiplier terms). On the dummies' manifold
+        docstring without the multiplier terms; for the canal ``L, φ`` are the cost
+        (4.35) with the chance barrier (4.31)). On the dummies' manifold
         (:meth:`.continuation.Continuation.condense`) it is the cost of
         :func:`.problem.augmented_ocp` and its gradient in ``u`` is the ``u`` rows of
         the single-shooting ``F``.

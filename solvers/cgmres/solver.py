@@ -1,4 +1,4 @@
-"""The C/GMRES backend ``cgmres:single`` / ``cgmres:multiple`` (Ohtsuka 2004).
+"""The C/GMRES backend ``cgmres:single`` / ``cgmres:multiple`` (Ohtsuka 2004), and pure.
 
 Two ways of running the continuation (option ``mode``):
 
@@ -26,6 +26,12 @@ Two ways of running the continuation (option ``mode``):
 turning round at a pool, and the corrected ``‖F‖`` stays above ``reinit_tol``): see
 :mod:`.initialise` (``extras["reinit"]``; these steps take Ipopt's time).
 
+**Pure C/GMRES** (``preset = "pure"``, the variants ``*-pure``): Newton–GMRES
+initialisation and no re-solve, the corrector a descent method (condensed
+saturation, cost merit, Levenberg–Marquardt shift, clipped steps): no other solver
+after (or at) the first step; ``docs/cgmres.md`` explains why the plain method
+diverges on the canal and measures each knob.
+
 **Divergence guard.** If ``‖F‖`` is not finite or exceeds ``f_max``, or an updated
 unknown is not finite, the call returns ``Status.DIVERGED`` (the closed loop applies
 its fallback) and the next call re-initialises from the guess it is given.
@@ -37,7 +43,8 @@ Options: :class:`solvers.cgmres.options.CgmresOptions`, a docstring per field.
 
 Extras per call: ``F_norm``, ``F_norm_before`` (corrector), ``Fu_norm``,
 ``gmres_residual``, ``update_time`` (mean time of one compiled update),
-``updates``, ``step``, ``reinit``/``reinit_time``/``F_norm_newton`` when Ipopt
+``updates``, ``step``, ``lm_shift`` (corrector: the last ``ρ``),
+``reinit``/``reinit_time``/``F_norm_newton`` when Ipopt
 re-solved, ``init_time``/``init_iterations`` on initialisation, ``assisted`` and
 ``assisted_time`` when Ipopt made the plan (initialisation or re-solve).
 """
