@@ -137,10 +137,13 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp, rho):
     np.testing.assert_allclose(Mmat @ (J + rho * Pu), np.eye(n), atol=1e-5)
 
 
-@pytest.mark.parametrize(("variant", "precondition"),
-                         [("single", "riccati"), ("multiple", "riccati"), ("single", "none"),
-                          ("multiple", "block")])
-def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, precondition):
+@pytest.mark.parametrize(("variant", "precondition", "products"),
+                         [("single", "riccati", "difference"),
+                          ("multiple", "riccati", "difference"),
+                          ("single", "none", "difference"), ("multiple", "block", "difference"),
+                          ("single", "riccati", "exact"), ("multiple", "riccati", "exact")])
+def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, precondition,
+                                                    products):
     """The update with its GMRES loop in C (``native``) computes what the unrolled CasADi
     graph computes in CasADi's virtual machine (another implementation of the same steps),
     with a Levenberg–Marquardt shift ``ρ = 0.05``."""
@@ -148,7 +151,8 @@ def test_compiled_driver_matches_the_unrolled_graph(problem, nlp, variant, preco
     x0 = np.array(problem.estimator.reset(problem.plant), dtype=float)
     outs = []
     for compiled in (True, False):
-        s = _solver(nlp, variant, k=3, precondition=precondition, compiled=compiled)
+        s = _solver(nlp, variant, k=3, precondition=precondition, compiled=compiled,
+                    products=products)
         kn = s.kernel
         U, _, _ = _random_unknowns(s, rng)
         st = kn.state_from(U, x0, kn.ocp.p_default)

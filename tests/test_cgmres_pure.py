@@ -77,12 +77,14 @@ def test_merit_is_the_augmented_cost_and_F_its_gradient(problem, nlp):
     np.testing.assert_allclose(G[: kn.nu].T, fd, rtol=1e-5, atol=1e-8)
 
 
-@pytest.mark.parametrize("variant", ["single-pure", "multiple-pure"])
-def test_levenberg_marquardt_update_solves_the_shifted_system(problem, nlp, variant):
+@pytest.mark.parametrize(("variant", "products"), [("single-pure", "exact"),
+                                                   ("multiple-pure", "exact"),
+                                                   ("single-pure", "difference")])
+def test_levenberg_marquardt_update_solves_the_shifted_system(problem, nlp, variant, products):
     """The compiled update with ``ρ > 0`` and ``ẋ`` off returns ``U̇`` with
-    ``(J + ρ P_u) U̇ = -ζ F`` (single shooting: ``J`` by central differences of ``F``,
-    solved densely)."""
-    s = _solver(nlp, variant, k=5)
+    ``(J + ρ P_u) U̇ = -ζ F`` (``J`` by central differences of the single-shooting ``F``,
+    solved densely), with exact and with forward-difference GMRES products."""
+    s = _solver(nlp, variant, k=5, products=products)
     kn = s.kernel
     x0, p, rho = _x0(problem), kn.ocp.p_default, 0.05
     U = _interior_inputs(kn, np.random.default_rng(11))

@@ -46,7 +46,8 @@ class Continuation:
         hr = HorizonResidual(sf, self.N, self.nx, self.nu)
         riccati = riccati_functions(ocp, self.aug, transcription.integrator, opts.riccati_reg)
         tag = f"cgmres_{variant}_{ocp.name}_N{self.N}_k{opts.k}"
-        graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati)
+        graph = UpdateGraph(hr, self.nb, ocp.np_, self.multiple, opts.precondition, riccati,
+                            opts.products)
         others = [build_residual(hr, self.nb, ocp.np_, self.multiple, "cg_residual"),
                   build_residual(hr, self.nb, ocp.np_, False, "cg_rollout"),
                   build_merit(hr, self.nb, ocp.np_, "cg_merit")]

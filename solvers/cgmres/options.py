@@ -24,7 +24,7 @@ def _never(value: Any) -> Any:
 #: ``preset`` win)
 PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "condensed",
                         "merit": "cost", "boundary_rule": "clip", "lm_shift": 1e-3,
-                        "newton_iter": 150}
+                        "products": "exact", "newton_iter": 300}
 
 
 class CgmresOptions(BackendOptions):
@@ -35,8 +35,9 @@ class CgmresOptions(BackendOptions):
     continuation and re-solves whenever the corrected ``‖F‖`` stays above
     ``reinit_tol``. ``pure``: no other solver at all — initialisation by
     Newton–GMRES, no re-solve, and a corrector that is a descent method (condensed
-    saturation, cost merit, clipped steps, Levenberg–Marquardt shift ``1e-3``, up to
-    150 updates per call: :data:`PURE`); options given beside it override these. The variants
+    saturation, cost merit, clipped steps, Levenberg–Marquardt shift ``1e-3``, exact
+    GMRES products, up to 300 updates per call: :data:`PURE`); options given beside
+    it override these. The variants
     ``cgmres:single-pure`` and ``cgmres:multiple-pure`` select it."""
 
     k: int = Field(3, ge=1)
@@ -46,6 +47,13 @@ class CgmresOptions(BackendOptions):
     stable discrete update, ``ζΔt = 1`` makes a corrector update a full Newton step."""
     h: float = Field(1e-6, gt=0)
     """Forward-difference step (in norm: directions are normalised first)."""
+    products: Literal["difference", "exact"] = "difference"
+    """GMRES products ``(∂F/∂U) v``: ``difference``, forward differences with step
+    ``h`` (Ohtsuka's FDGMRES, one ``F`` evaluation each); ``exact``, CasADi's forward
+    mode (one forward sweep each), which stays exact where an input sits so close to
+    its bound that its dummy is smaller than ``h`` (central differences do not: the
+    difference is meaningless there either way). ``h`` still differences the time and
+    state direction of the predictor."""
     sampling_time: Annotated[float | None, NoneWord] = Field(None, gt=0)
     """``Δt`` between calls (``none``: the OCP's ``Δτ``, which is the canal's sampling time)."""
     r_v: float = Field(1e-3, gt=0)

@@ -97,13 +97,18 @@ class UpdateGraph:
         Products stay one ``F`` evaluation each.
     riccati
         Stage functions of the Riccati preconditioner.
+    products
+        ``"difference"`` (forward differences of ``F``) or ``"exact"`` (forward-mode
+        directional derivatives) for ``A v`` (:meth:`product`).
     """
 
     def __init__(self, hr: HorizonResidual, nb: int, np_: int, multiple: bool,
-                 precondition: str = "riccati", riccati: RiccatiFunctions | None = None):
+                 precondition: str = "riccati", riccati: RiccatiFunctions | None = None,
+                 products: str = "difference"):
         if precondition == "riccati" and riccati is None:
             raise ValueError("precondition='riccati' needs the Riccati stage functions")
         self.hr, self.nb, self.multiple, self.precondition = hr, nb, multiple, precondition
+        self.products = products
         N, nx, nu = hr.N, hr.nx, hr.nu
         self.n = nb * N
         on_u = ca.DM.zeros(nb, N)
@@ -155,21 +160,45 @@ class UpdateGraph:
     def product(self, ctx: ProductContext, v: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(A v, X̂, Λ̂)``: the product and the condensed states and costates along ``v``.
 
-        The difference step is ``h`` in norm whatever ``|v|`` (a preconditioned
-        direction can be large): ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h + ρ P_u v``,
-        with ``P_u`` the projection on the physical inputs' rows and ``ρ`` the
-        Levenberg–Marquardt shift (input ``rho``, 0 for the plain method). The
-        multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
+        ``products = "difference"`` (Ohtsuka's FDGMRES): the difference step is ``h`` in
+        norm whatever ``|v|`` (a preconditioned direction can be large),
+        ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h``; ``"exact"``: ``A v = (∂F/∂U) v`` by
+        CasADi's forward mode at ``(U, x + hẋ)``, exact where an input so close to its
+        bound that its dummy is below ``h`` makes the difference meaningless. Either
+        way ``+ ρ P_u v``, with ``P_u`` the projection on the physical inputs' rows and
+        ``ρ`` the Levenberg–Marquardt shift (input ``rho``, 0 for the plain method).
+        The multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
         """
         hr, nb = self.hr, self.nb
         N = hr.N
+        V = ca.reshape(v, nb, N)
+        shift = ctx.rho * self._on_u * V
+        if self.products == "exact":
+            dF, dX, dL = self._directional()(ctx.U, ctx.xh, ctx.E_scaled, ctx.R_scaled, ctx.p,
+                                             ctx.dtau_h, V)
+            return (ca.reshape(dF + shift, self.n, 1), ctx.Xxt + ctx.h * dX,
+                    ctx.Lxt + ctx.h * dL)
         nv = ca.norm_2(v)
         scale = ca.if_else(nv > 1e-300, nv, 1)
-        Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * ca.reshape(v, nb, N), ctx.xh,
+        Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * V, ctx.xh,
                                   ctx.E_scaled, ctx.R_scaled, ctx.p, ctx.dtau_h)
-        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h) + ctx.rho * self._on_u * ca.reshape(
-            v, nb, N), self.n, 1)
+        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h) + shift, self.n, 1)
         return Av, ctx.Xxt + scale * (Xv - ctx.Xxt), ctx.Lxt + scale * (Lv - ctx.Lxt)
+
+    def _directional(self) -> ca.Function:
+        """``(U, x, E, R, p, Δτ, V) -> ∂(F, X̂, Λ̂)/∂U · V`` with ``x, E, R`` held (as the
+        differences hold them), built once."""
+        if getattr(self, "_jvp", None) is None:
+            hr = self.hr
+            N, nx = hr.N, hr.nx
+            U, V = ca.MX.sym("U", self.nb, N), ca.MX.sym("V", self.nb, N)
+            x, dtau = ca.MX.sym("x", nx), ca.MX.sym("dtau")
+            p = ca.MX.sym("p", self.inputs[4].shape[0])
+            E, R = ca.MX.sym("E", nx, N), ca.MX.sym("R", nx, N)
+            outs = hr.condensed(U, x, E, R, p, dtau)
+            self._jvp = ca.Function("cg_directional", [U, x, E, R, p, dtau, V],
+                                    [ca.jtimes(e, U, V) for e in outs])
+        return self._jvp
 
     def precond(self, factors: list[ca.MX], U: ca.MX, v: ca.MX) -> ca.MX:
         """``M v`` for the factors of :attr:`factors` (``v`` itself without a preconditioner)."""
