@@ -1,4 +1,4 @@
-"""The C/GMRES backend ``cgmres:single`` / ``cgmres:multiple`` (Ohtsuka 2004).
+"""The C/GMRES backend ``cgmres:single`` / ``cgmres:multiple`` (Ohtsuka 2004), and pure.
 
 Two ways of running the continuation (option ``mode``):
 
@@ -17,12 +17,20 @@ Two ways of running the continuation (option ``mode``):
 ``"predictor"``
     Ohtsuka's original scheme: the call returns the plan ``U(t_k)`` prepared at the
     previous call, reports ``‖F(U(t_k), x_k)‖``, then performs one update
-    ``U(t_{k+1}) = U(t_k) + Δt U̇`` with ``dF/dt = -ζF`` and ``ẋ = f(x, u_0)``.
+    ``U(t_{k+1}) = U(t_k) + Δt U̇`` with ``dF/dt = -ζF`` and ``ẋ = f(x, u_0)`` (or
+    ``substeps`` updates over ``Δt / substeps`` each, the state predicted between
+    them).
 
 **Initialisation** (first call, after :meth:`reset` and after a divergence) and the
 **re-solve when the corrector stalls** (where the tracked local optimum folds, a robot
 turning round at a pool, and the corrected ``‖F‖`` stays above ``reinit_tol``): see
 :mod:`.initialise` (``extras["reinit"]``; these steps take Ipopt's time).
+
+**Pure C/GMRES** (``preset = "pure"``, the variants ``*-pure``): Newton–GMRES
+initialisation and no re-solve, the corrector a descent method (condensed
+saturation, cost merit, Levenberg–Marquardt shift, clipped steps): no other solver
+after (or at) the first step; ``docs/cgmres.md`` explains why the plain method
+diverges on the canal and measures each knob.
 
 **Divergence guard.** If ``‖F‖`` is not finite or exceeds ``f_max``, or an updated
 unknown is not finite, the call returns ``Status.DIVERGED`` (the closed loop applies
@@ -35,7 +43,8 @@ Options: :class:`solvers.cgmres.options.CgmresOptions`, a docstring per field.
 
 Extras per call: ``F_norm``, ``F_norm_before`` (corrector), ``Fu_norm``,
 ``gmres_residual``, ``update_time`` (mean time of one compiled update),
-``updates``, ``step``, ``reinit``/``reinit_time``/``F_norm_newton`` when Ipopt
+``updates``, ``step``, ``lm_shift`` (corrector: the last ``ρ``),
+``reinit``/``reinit_time``/``F_norm_newton`` when Ipopt
 re-solved, ``init_time``/``init_iterations`` on initialisation, ``assisted`` and
 ``assisted_time`` when Ipopt made the plan (initialisation or re-solve).
 """
@@ -65,7 +74,8 @@ class CgmresSolver(Backend):
     """
 
     family = "cgmres"
-    variants = ("single", "multiple")
+    #: ``*-pure``: the ``pure`` preset (:class:`~solvers.cgmres.options.CgmresOptions`)
+    variants = ("single", "multiple", "single-pure", "multiple-pure")
     description = "C/GMRES continuation (Ohtsuka 2004), whole update compiled to C"
     Options = CgmresOptions
     capabilities = Capabilities(
@@ -77,14 +87,23 @@ class CgmresSolver(Backend):
 
     def __init__(self, variant: str = "single"):
         super().__init__(variant)
-        self.multiple = self.variant == "multiple"
+        self.shooting = self.variant.removesuffix("-pure")
+        self.multiple = self.shooting == "multiple"
         self._state: dict[str, Any] | None = None
+
+    @classmethod
+    def parse_options(cls, options: Any, name: str | None = None) -> CgmresOptions:
+        """The options, with ``preset = "pure"`` under them for a ``*-pure`` variant."""
+        options = dict(options or {})
+        if name is not None and name.endswith("-pure"):
+            options.setdefault("preset", "pure")
+        return super().parse_options(options, name)
 
     # ------------------------------------------------------------------ setup
     def prepare(self, transcription: Transcription, opts: CgmresOptions) -> None:
-        self.kernel = Continuation(transcription, opts, self.variant)
-        self.initialiser = Initialiser(self.kernel, transcription, opts)
+        self.kernel = Continuation(transcription, opts, self.shooting)
         self.corrector = Corrector(self.kernel, transcription, opts)
+        self.initialiser = Initialiser(self.kernel, transcription, opts, self.corrector)
         self._state = None
 
     def reset(self) -> None:
@@ -113,8 +132,8 @@ class CgmresSolver(Backend):
                 out, plan = self.initialiser.reinit(out, plan, x0, p, extras)
         else:
             t0 = time.perf_counter()
-            out = k.update(st, x0, p, k.zeta, k.Dt, 1.0, st["t"])
-            t_upd, n_upd, plan = time.perf_counter() - t0, 1, st
+            out = self._predict(st, x0, p)
+            t_upd, n_upd, plan = time.perf_counter() - t0, self.opts.substeps, st
             extras["F_norm"] = out["F_norm"]
         extras.update(update_time=t_upd / n_upd, updates=float(n_upd),
                       Fu_norm=float(out["Fu_norm"]), gmres_residual=float(out["res"]))
@@ -138,6 +157,28 @@ class CgmresSolver(Backend):
             extras=extras,
         )
 
+
+    def _predict(self, st: dict[str, Any], x0: np.ndarray, p: np.ndarray) -> dict[str, Any]:
+        """Predictor mode: ``substeps`` continuation updates over ``Δt`` from ``(st, x0)``.
+
+        Each integrates ``dF/dt = -ζF`` over ``Δt / substeps``; between them the state
+        is predicted along ``ẋ = f(x, u_0)`` (explicit Euler). The result carries the
+        plan's own outputs (``‖F‖``, trajectories, cost of ``st`` at ``x0``) and the
+        unknowns after the last update.
+        """
+        k, m = self.kernel, self.opts.substeps
+        dt = k.Dt / m
+        cur, x, t = st, x0, st["t"]
+        first: dict[str, Any] | None = None
+        for j in range(m):
+            res = k.update(cur, x, p, k.zeta, dt, 1.0, t)
+            first = res if first is None else first
+            if j + 1 < m:
+                x = x + dt * k.dynamics(x, cur["U"][: k.nu, 0], p)
+                t += dt
+                cur = {"U": res["U"], "X": res["X"], "Lam": res["Lam"], "Udot": res["Udot"],
+                       "t": t}
+        return dict(first, U=res["U"], X=res["X"], Lam=res["Lam"], Udot=res["Udot"])
 
     def _failed(self, x0: np.ndarray, guess: Solution | None, status: Status,
                 extras: dict[str, Any], st: dict[str, Any] | None = None) -> Solution:

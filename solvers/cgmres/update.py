@@ -8,9 +8,11 @@ and the measured state ``x`` (Ohtsuka 2004, §3; thesis ch. 5):
 3. ``b = -ζ F - (F_xt - F)/h``; ``A v = |v| (F(U + h v/|v|, x + hẋ, t + h) - F_xt)/h``
    (the step normalised, so that a large preconditioned direction keeps the
    difference in its linear range);
-4. ``k`` GMRES iterations for ``A U̇ = b`` from the previous ``U̇``, right-
-   preconditioned by the Riccati factorisation of the exact Newton matrix at
-   ``(U, x)`` (:mod:`.riccati`, factorised once per update);
+4. ``k`` GMRES iterations for ``(A + ρ P_u) U̇ = b`` from the previous ``U̇``,
+   right-preconditioned by the Riccati factorisation of the exact Newton matrix at
+   ``(U, x)`` shifted alike (:mod:`.riccati`, factorised once per update); ``P_u``
+   selects the physical inputs' rows and ``ρ ≥ 0`` is a Levenberg–Marquardt shift
+   (input ``rho``; ``ρ = 0`` is Ohtsuka's method);
 5. ``U ← U + Δt U̇`` (and ``X, Λ`` along their condensed directions).
 
 That is ``k + 3`` evaluations of ``F`` per update. With ``ẋ`` switched off and
@@ -36,12 +38,15 @@ from solvers.cgmres.residual import HorizonResidual
 from solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner
 
 UPDATE_INPUTS = ["U", "X", "Lam", "x", "p", "Udot0", "dtau", "dtau_h", "h", "zeta", "Dt",
-                 "xdot_on"]
+                 "xdot_on", "rho"]
 UPDATE_OUTPUTS = ["U_next", "Udot", "X_next", "Lam_next", "X_plan", "Lam_plan", "F_norm", "Fu_norm",
                   "gmres_residual", "cost"]
 #: what a product ``A v`` needs besides ``v`` (outputs of the "pre" piece); the last
 #: four only in multiple shooting
-PRODUCT_CONTEXT = ["U", "xh", "p", "dtau_h", "h", "Fxt", "E_scaled", "R_scaled", "Xxt", "Lxt"]
+PRODUCT_CONTEXT = ["U", "xh", "p", "dtau_h", "h", "Fxt", "rho", "E_scaled", "R_scaled", "Xxt",
+                   "Lxt"]
+#: how many of :data:`PRODUCT_CONTEXT` a single-shooting product needs
+SINGLE_CONTEXT = 7
 #: the other outputs of the "pre" piece (the update's outputs that do not depend on GMRES)
 PRE_OUTPUTS = ["b", "X_plan", "Lam_plan", "F_norm", "Fu_norm", "cost"]
 
@@ -56,6 +61,7 @@ class ProductContext:
     dtau_h: ca.MX
     h: ca.MX
     Fxt: ca.MX
+    rho: ca.MX  # Levenberg–Marquardt shift ρ of A + ρ P_u
     E_scaled: ca.MX  # (1 - hζ) E, multiple shooting
     R_scaled: ca.MX  # (1 - hζ) R
     Xxt: ca.MX
@@ -63,7 +69,7 @@ class ProductContext:
 
     @staticmethod
     def names(multiple: bool) -> list[str]:
-        return PRODUCT_CONTEXT if multiple else PRODUCT_CONTEXT[:6]
+        return PRODUCT_CONTEXT if multiple else PRODUCT_CONTEXT[:SINGLE_CONTEXT]
 
     def values(self, multiple: bool) -> list[ca.MX]:
         return [getattr(self, name) for name in self.names(multiple)]
@@ -91,23 +97,31 @@ class UpdateGraph:
         Products stay one ``F`` evaluation each.
     riccati
         Stage functions of the Riccati preconditioner.
+    products
+        ``"difference"`` (forward differences of ``F``) or ``"exact"`` (forward-mode
+        directional derivatives) for ``A v`` (:meth:`product`).
     """
 
     def __init__(self, hr: HorizonResidual, nb: int, np_: int, multiple: bool,
-                 precondition: str = "riccati", riccati: RiccatiFunctions | None = None):
+                 precondition: str = "riccati", riccati: RiccatiFunctions | None = None,
+                 products: str = "difference"):
         if precondition == "riccati" and riccati is None:
             raise ValueError("precondition='riccati' needs the Riccati stage functions")
         self.hr, self.nb, self.multiple, self.precondition = hr, nb, multiple, precondition
+        self.products = products
         N, nx, nu = hr.N, hr.nx, hr.nu
         self.n = nb * N
+        on_u = ca.DM.zeros(nb, N)
+        on_u[:nu, :] = 1
+        self._on_u = on_u  # P_u: the physical inputs' rows of a stage matrix
         U = ca.MX.sym("U", nb, N)
         X = ca.MX.sym("X", nx, N)
         Lam = ca.MX.sym("Lam", nx, N)
         x = ca.MX.sym("x", nx)
         p = ca.MX.sym("p", np_)
         Udot0 = ca.MX.sym("Udot0", nb, N)
-        dtau, dtau_h, h, zeta, Dt, xdot_on = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
-        self.inputs = [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on]
+        dtau, dtau_h, h, zeta, Dt, xdot_on, rho = (ca.MX.sym(n) for n in UPDATE_INPUTS[6:])
+        self.inputs = [U, X, Lam, x, p, Udot0, dtau, dtau_h, h, zeta, Dt, xdot_on, rho]
         zero = ca.MX.zeros(nx, N)
         if multiple:
             Fu, E, R = hr.residuals(U, X, Lam, x, p, dtau)
@@ -125,7 +139,7 @@ class UpdateGraph:
         else:  # with ẋ switched off and Δτ unchanged (the corrector) F_xt is F itself
             same = ca.logic_and(xdot_on == 0, dtau_h == dtau)
             Fxt, Xxt, Lxt = _unless(same, hr, (Fu, Xb, Lb), U, xh, p, dtau_h)
-        self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, cE, cR, Xxt, Lxt)
+        self.ctx = ProductContext(U, xh, p, dtau_h, h, Fxt, rho, cE, cR, Xxt, Lxt)
         self.b = ca.reshape(-zeta * Fu - (Fxt - Fu) / h, self.n, 1)
         self.Xb, self.Lb, self.Fu_norm = Xb, Lb, ca.norm_fro(Fu)
         self.F_norm = F_norm if multiple else self.Fu_norm
@@ -134,7 +148,7 @@ class UpdateGraph:
         if precondition == "riccati":
             self._ric = RiccatiPreconditioner(riccati, N, nx, nu, nb)
             self.factors = self._ric.factorise(ca.horzcat(x, Xb[:, : N - 1]), U, Lb,
-                                               Xb[:, N - 1], p, dtau)
+                                               Xb[:, N - 1], p, dtau, rho)
         elif precondition == "block":
             Xs = ca.horzcat(x, Xb[:, : N - 1])
             self.factors = [hr.sf.hess_diag.map(N)(Xs, U, Lb, p, dtau)]
@@ -146,18 +160,45 @@ class UpdateGraph:
     def product(self, ctx: ProductContext, v: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         """``(A v, X̂, Λ̂)``: the product and the condensed states and costates along ``v``.
 
-        The difference step is ``h`` in norm whatever ``|v|`` (a preconditioned
-        direction can be large): ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h``. The
-        multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
+        ``products = "difference"`` (Ohtsuka's FDGMRES): the difference step is ``h`` in
+        norm whatever ``|v|`` (a preconditioned direction can be large),
+        ``A v ≈ |v| (F(U + h v/|v|) - F_xt) / h``; ``"exact"``: ``A v = (∂F/∂U) v`` by
+        CasADi's forward mode at ``(U, x + hẋ)``, exact where an input so close to its
+        bound that its dummy is below ``h`` makes the difference meaningless. Either
+        way ``+ ρ P_u v``, with ``P_u`` the projection on the physical inputs' rows and
+        ``ρ`` the Levenberg–Marquardt shift (input ``rho``, 0 for the plain method).
+        The multiple-shooting update combines ``X̂, Λ̂`` of the products linearly.
         """
         hr, nb = self.hr, self.nb
         N = hr.N
+        V = ca.reshape(v, nb, N)
+        shift = ctx.rho * self._on_u * V
+        if self.products == "exact":
+            dF, dX, dL = self._directional()(ctx.U, ctx.xh, ctx.E_scaled, ctx.R_scaled, ctx.p,
+                                             ctx.dtau_h, V)
+            return (ca.reshape(dF + shift, self.n, 1), ctx.Xxt + ctx.h * dX,
+                    ctx.Lxt + ctx.h * dL)
         nv = ca.norm_2(v)
         scale = ca.if_else(nv > 1e-300, nv, 1)
-        Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * ca.reshape(v, nb, N), ctx.xh,
+        Fv, Xv, Lv = hr.condensed(ctx.U + (ctx.h / scale) * V, ctx.xh,
                                   ctx.E_scaled, ctx.R_scaled, ctx.p, ctx.dtau_h)
-        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h), self.n, 1)
+        Av = ca.reshape((Fv - ctx.Fxt) * (scale / ctx.h) + shift, self.n, 1)
         return Av, ctx.Xxt + scale * (Xv - ctx.Xxt), ctx.Lxt + scale * (Lv - ctx.Lxt)
+
+    def _directional(self) -> ca.Function:
+        """``(U, x, E, R, p, Δτ, V) -> ∂(F, X̂, Λ̂)/∂U · V`` with ``x, E, R`` held (as the
+        differences hold them), built once."""
+        if getattr(self, "_jvp", None) is None:
+            hr = self.hr
+            N, nx = hr.N, hr.nx
+            U, V = ca.MX.sym("U", self.nb, N), ca.MX.sym("V", self.nb, N)
+            x, dtau = ca.MX.sym("x", nx), ca.MX.sym("dtau")
+            p = ca.MX.sym("p", self.inputs[4].shape[0])
+            E, R = ca.MX.sym("E", nx, N), ca.MX.sym("R", nx, N)
+            outs = hr.condensed(U, x, E, R, p, dtau)
+            self._jvp = ca.Function("cg_directional", [U, x, E, R, p, dtau, V],
+                                    [ca.jtimes(e, U, V) for e in outs])
+        return self._jvp
 
     def precond(self, factors: list[ca.MX], U: ca.MX, v: ca.MX) -> ca.MX:
         """``M v`` for the factors of :attr:`factors` (``v`` itself without a preconditioner)."""
@@ -283,3 +324,14 @@ def build_residual(hr: HorizonResidual, nb: int, np_: int, multiple: bool,
     out = hr.condensed(U, x, zero, zero, p, dtau)
     return ca.Function(name, [U, x, p, dtau], list(out), ["U", "x", "p", "dtau"],
                        ["Fu", "X", "Lam"])
+
+
+def build_merit(hr: HorizonResidual, nb: int, np_: int, name: str) -> ca.Function:
+    """``(U, x, p, dtau) -> J``: the augmented cost of the rollout of ``U`` (the merit of
+    the corrector's line search, :meth:`.residual.HorizonResidual.merit`)."""
+    U = ca.MX.sym("U", nb, hr.N)
+    x = ca.MX.sym("x", hr.nx)
+    p = ca.MX.sym("p", np_)
+    dtau = ca.MX.sym("dtau")
+    return ca.Function(name, [U, x, p, dtau], [hr.merit(U, x, p, dtau)],
+                       ["U", "x", "p", "dtau"], ["J"])
