@@ -89,8 +89,7 @@ def test_accuracy_against_the_committed_baseline(tmp_path, capsys):
     """CI's accuracy gate: the suite's accuracy part must not regress (exit 0)."""
     code = main(["bench", "--part", "accuracy", "--compare", str(BASELINE),
                  "-o", str(tmp_path), "-q"])
-    out = capsys.readouterr().out
-    assert code == 0, out
+    assert code == 0, (tmp_path / "bench.md").read_text()  # -q: the table is in the file
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert set(saved["metrics"]) == set(json.loads(BASELINE.read_text())["metrics"])
 
