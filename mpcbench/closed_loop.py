@@ -12,7 +12,8 @@ Per step ``k`` (see ``docs/architecture.md``, data flow)::
 **Fallback.** When a solve fails (any non-ok :class:`~mpcbench.solution.Status`),
 the loop applies the first input of the last successful plan shifted by the
 number of steps since it was computed (its tail repeated when exhausted); with
-no successful plan yet it applies the input bounds' point nearest zero. Each such
+no successful plan yet it applies the formulation's ``Problem.safe_input`` (by
+default the input bounds' point nearest zero). Each such
 step is counted in the trace column ``fallback``.
 
 **Time limits** (:mod:`mpcbench.deadline`). A solve still running at its
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mpcbench import trace as schema
 from mpcbench.deadline import Deadlines
 from mpcbench.fastcall import FastCall
 from mpcbench.optimality import plan_quality, relative_gap
@@ -49,8 +51,11 @@ class RunResult:
 
 
 def _safe_input(problem: Problem) -> np.ndarray:
+    """The formulation's :attr:`~mpcbench.problem.Problem.safe_input`, else the point of
+    the input bounds nearest zero; within the bounds."""
     ocp = problem.ocp
-    return np.clip(np.zeros(ocp.nu), ocp.u_lb, ocp.u_ub)
+    safe = problem.safe_input if problem.safe_input is not None else np.zeros(ocp.nu)
+    return np.clip(safe, ocp.u_lb, ocp.u_ub)
 
 
 def run_closed_loop(
@@ -108,9 +113,9 @@ def run_closed_loop(
     trace.attrs["truncated"] = truncated
     if trace.empty:
         return trace
-    trace["status"] = trace["status"].astype("string")
-    if "ref_status" in trace:
-        trace["ref_status"] = trace["ref_status"].astype("string")
+    trace[schema.STATUS] = trace[schema.STATUS].astype("string")
+    if schema.REFERENCE_STATUS in trace:
+        trace[schema.REFERENCE_STATUS] = trace[schema.REFERENCE_STATUS].astype("string")
     return trace
 
 
@@ -137,8 +142,8 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
     plan: Solution | None = None  # last successful plan
     plan_age = 0
     stage_cost = FastCall(transcription.functions["stage_cost"]).vector
-    x_names = [f"state_{n}" for n in ocp.state_names]
-    u_names = [f"input_{n}" for n in ocp.input_names]
+    x_names = [schema.state_column(n) for n in ocp.state_names]
+    u_names = [schema.input_column(n) for n in ocp.input_names]
     solve_time_limit = clock.solve_limit
     for k in range(steps):
         if k and clock.run_over():
@@ -165,21 +170,21 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
                 u = _safe_input(problem)
                 guess = None
         u = np.clip(u, ocp.u_lb, ocp.u_ub)
-        row: dict[str, float] = {"step": k, "time": k * dt}
+        row: dict[str, float] = {schema.STEP: k, schema.TIME: k * dt}
         row.update(plant.record())
         row.update(zip(x_names, map(float, x), strict=True))
         row.update(zip(u_names, map(float, u), strict=True))
-        row.update(
-            solve_time=float(sol.solve_time if np.isfinite(sol.solve_time) else wall),
-            iterations=int(sol.iterations),
-            status=sol.status.value,
-            fallback=not ok,
-            cost=float(sol.cost),
-            stage_cost=dt * float(stage_cost(x, u, p)[0]),
-        )
+        row.update({
+            schema.SOLVE_TIME: float(sol.solve_time if np.isfinite(sol.solve_time) else wall),
+            schema.ITERATIONS: int(sol.iterations),
+            schema.STATUS: sol.status.value,
+            schema.FALLBACK: not ok,
+            schema.COST: float(sol.cost),
+            schema.STAGE_COST: dt * float(stage_cost(x, u, p)[0]),
+        })
         for key, val in sol.extras.items():
             if isinstance(val, (int, float, np.floating)):
-                row[f"extra_{key}"] = float(val)
+                row[schema.extra_column(key)] = float(val)
         if reference is not None and reference_every and k % reference_every == 0:
             row.update(_optimality(transcription, reference, sol, x, p, clock))
         rows.append(row)
@@ -189,7 +194,7 @@ def _loop(problem: Problem, solver: Solver, transcription: Transcription, steps:
             progress(k + 1)
         if not np.all(np.isfinite(x)):
             # the estimate itself broke: stop the run, keep what was recorded
-            rows[-1]["status"] = Status.NUMERICAL_ERROR.value
+            rows[-1][schema.STATUS] = Status.NUMERICAL_ERROR.value
             break
     return False
 
@@ -202,12 +207,12 @@ def _optimality(transcription: Transcription, reference: Solver, sol: Solution,
     if cut:
         ref = Solution(X=sol.X, U=sol.U, status=Status.TIME_LIMIT)
     mine = plan_quality(transcription, sol, x, p)
-    out: dict[str, float | str] = {"ref_status": ref.status.value}
-    out.update(mine.as_dict("opt_"))
+    out: dict[str, float | str] = {schema.REFERENCE_STATUS: ref.status.value}
+    out.update(mine.as_dict(schema.OPTIMALITY))
     if ref.ok:
         best = plan_quality(transcription, ref, x, p).cost
-        out["opt_cost_gap"] = relative_gap(mine.cost, best)
+        out[schema.OPTIMALITY + "cost_gap"] = relative_gap(mine.cost, best)
     else:
-        out["opt_cost_gap"] = float("nan")
+        out[schema.OPTIMALITY + "cost_gap"] = float("nan")
     return out
 

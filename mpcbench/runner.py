@@ -29,6 +29,7 @@ from mpcbench import atomic, registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.diskspace import DiskFullError, disk_full, on_full_disk
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
+from mpcbench.experiment import set_up
 from mpcbench.metrics import run_metrics
 from mpcbench.pool import WorkerDiedError, run_in_worker, run_process_pool
 from mpcbench.preflight import describe, prepare
@@ -59,19 +60,15 @@ def provenance() -> dict[str, Any]:
 def _prepared(run: RunSpec):
     key = run.group_key
     if key not in _WORKER_CACHE:
-        problem = registry.formulation(run.formulation, **run.formulation_options).build(
-            run.scenario)
-        t0 = time.perf_counter()
-        transcription = Transcription(problem.ocp)
-        solver = registry.solver(run.solver)
-        solver.setup(transcription, dict(run.solver_options))
-        problem.info["setup_time"] = time.perf_counter() - t0
+        loop = set_up(run.formulation, run.scenario, run.solver, run.solver_options,
+                      run.formulation_options)
+        loop.problem.info["setup_time"] = loop.setup_time
         reference = None
         if run.reference_every and run.reference:
             reference = registry.solver(run.reference[0])
-            reference.setup(transcription, dict(run.reference[1]))
+            reference.setup(loop.transcription, dict(run.reference[1]))
         _WORKER_CACHE.clear()  # keep one prepared problem per worker
-        _WORKER_CACHE[key] = (problem, solver, transcription, reference)
+        _WORKER_CACHE[key] = (loop.problem, loop.solver, loop.transcription, reference)
     return _WORKER_CACHE[key]
 
 
@@ -99,6 +96,7 @@ def execute_run(run: RunSpec, store_root: str,
                           problem.sampling_time, chance=problem.ocp.chance_constraint,
                           state_groups=problem.ocp.state_groups)
     metrics["wall_time"] = wall
+    metrics["setup_time"] = float(problem.info.get("setup_time", float("nan")))
     metrics["truncated"] = bool(trace.attrs.get("truncated", False))
     meta = {"config": run.config, "inputs": run.inputs, "metrics": metrics,
             "provenance": provenance(),
@@ -106,6 +104,7 @@ def execute_run(run: RunSpec, store_root: str,
             "state_names": list(problem.ocp.state_names),
             "input_names": list(problem.ocp.input_names),
             "state_groups": {k: list(v) for k, v in problem.ocp.state_groups.items()},
+            "input_groups": {k: list(v) for k, v in problem.ocp.input_groups.items()},
             "output_names": list(problem.metrics.names),
             "reference": problem.metrics.reference.tolist(),
             "upper": problem.metrics.upper.tolist(),
@@ -257,10 +256,17 @@ def _run_dask(todo, store, workers, address, bar, finished) -> None:
             raise ConfigError(f"dask scheduler {address!r}: {describe(exc)}") from None
         cluster = None
     else:
-        with dask.config.set({"distributed.scheduler.allowed-failures": DASK_RETRIES}):
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+        try:
+            with dask.config.set({"distributed.scheduler.allowed-failures": DASK_RETRIES}):
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+        except (RuntimeError, OSError, TimeoutError) as exc:  # e.g. a worker killed at start
+            cause = exc.__cause__ or exc.__context__
+            raise MpcbenchError(
+                f"the local Dask cluster did not start ({describe(exc)}"
+                + (f": {describe(cause)}" if cause else "") + "); no run was started, "
+                "run the study again or use --executor process") from None
         client = Client(cluster)
     try:
         root = str(store.root.resolve())

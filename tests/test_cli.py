@@ -30,10 +30,11 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     study = tmp_path / "tiny.toml"
     study.write_text(TINY)
     out = tmp_path / "res"
-    assert main(["run", str(study), "-o", str(out), "-q"]) == 0
+    assert main(["run", str(study), "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "Mean constraint violations [%] per pool" in printed
     assert "| casadi:ipopt | none | 2 |" in printed
+    assert all(col in printed for col in ("fallback_longest", "setup_s", "first_solve_ms"))
     store = ResultsStore(out)
     assert len(store.run_ids()) == 4
     trace = store.trace(store.run_ids()[0])
@@ -44,6 +45,12 @@ def test_run_writes_results_report_and_prints_table(tmp_path, capsys):
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
     assert main(["run", str(study), "-o", str(out), "-q", "--no-figures"]) == 0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == mtimes
+    quiet = capsys.readouterr()  # -q: nothing but the paths of what was written
+    assert quiet.out == "" and quiet.err.strip().splitlines() == [
+        f"results: {out / 'runs'}  report: {out / 'report.md'}"]
+    assert main(["report", str(out), "--no-figures", "-q"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.out == "" and quiet.err.strip() == f"report: {out / 'report.md'}"
 
 
 @pytest.mark.parametrize("formulation, scenario", [("tanks", "sensing"), ("field", "1drone")])
@@ -67,6 +74,8 @@ def test_report_figures_for_the_sensed_process_families(tmp_path, formulation, s
     pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert any(n.startswith("run_") for n in pngs) and any(n.startswith("envelope_") for n in pngs)
     assert all(f"figures/{n}" in report for n in pngs)
+    # the drones fly in 2D over the field's cells: their paths are drawn on its map
+    assert any(n.startswith("paths_") for n in pngs) == (formulation == "field")
 
 
 def test_report_command(tmp_path, capsys):

@@ -22,6 +22,7 @@ from formulations.canal.published import PUBLISHED
 from formulations.sensing.formulation import Scenario, SensingFormulation
 from formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.errors import UnknownPluginError
+from mpcbench.presentation import Presentation
 from mpcbench.problem import ReferenceTable
 
 __all__ = ["CanalFormulation", "CanalSettings", "Network", "SCENARIOS", "Scenario"]
@@ -45,6 +46,8 @@ class CanalFormulation(SensingFormulation):
     description = "irrigation canal networks with sensing/actuating robots (thesis ch. 4-5)"
     DEFAULTS = DEFAULTS
     SCENARIOS = SCENARIOS
+    PRESENTATION = Presentation(case_option="network", case_word="Network",
+                                output_word="pool", quantity="level")
     settings: CanalSettings
 
     def __init__(self, network: str | Path | Network = "1d",
@@ -88,9 +91,8 @@ class CanalFormulation(SensingFormulation):
 
     def info(self, model: SensingModel) -> dict[str, Any]:
         net = self.network
-        return {"network": net.name, "settings": self.settings.as_dict(),
-                "pool_positions": net.positions.tolist(),
-                "gate_links": net.links(), "dimension": net.dimension}
+        return {**super().info(model), "network": net.name,
+                "map": {"points": net.positions.tolist(), "links": net.links()}}
 
     def reference_tables(self) -> dict[str, ReferenceTable]:
         """The thesis' Table 5.1 or 5.2 for the presets ``1d`` and ``2d`` (:mod:`.published`)."""

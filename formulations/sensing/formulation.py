@@ -10,10 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from formulations.sensing.model import ProcessSpec, SensingModel
 from formulations.sensing.settings import SensingSettings
 from formulations.sensing.simulation import SensingEstimator, SensingPlant
 from mpcbench.errors import UnknownPluginError
+from mpcbench.presentation import Presentation
 from mpcbench.problem import Problem, ReferenceTable
 
 
@@ -76,12 +79,23 @@ class SensingFormulation:
                             lifted=self.lifted())
 
     def info(self, model: SensingModel) -> dict[str, Any]:
-        """What a run records about its problem beside the trace (``Problem.info``)."""
-        return {"settings": self.settings.as_dict()}
+        """What a run records about its problem beside the trace (``Problem.info``): the
+        settings, and the map robot-path figures draw (the outputs' measurement points,
+        links between them: none here, a family may add its own)."""
+        points = np.atleast_2d(np.asarray(model.spec.points, dtype=float))
+        return {"settings": self.settings.as_dict(), "dimension": model.d,
+                "map": {"points": points.tolist(), "links": []}}
+
+    #: the family's words in reports and figures (:mod:`mpcbench.presentation`)
+    PRESENTATION: ClassVar[Presentation] = Presentation()
 
     def reference_tables(self) -> dict[str, ReferenceTable]:
         """Published numbers to print beside a study's own, by metric (none by default)."""
         return {}
+
+    def presentation(self) -> Presentation:
+        """How reports and figures name this family's cases, outputs and values."""
+        return self.PRESENTATION
 
     def build(self, scenario: str) -> Problem:
         model = self.model(scenario)
