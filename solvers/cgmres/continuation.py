@@ -26,6 +26,10 @@ from solvers.cgmres.residual import HorizonResidual, stage_functions
 from solvers.cgmres.riccati import riccati_functions
 from solvers.cgmres.update import UpdateGraph, build_merit, build_residual, build_update
 
+#: relative distance to its bounds below which :meth:`Continuation.condense` does not let
+#: a bounded input come (about a hundred units in the last place of a bound of order 1)
+INSIDE = 1e-14
+
 
 class Continuation:
     """The compiled C/GMRES functions of one transcription and the operations on them."""
@@ -111,14 +115,18 @@ class Continuation:
         ``μ = Δτ r_v / (2 v)`` solves ``∂H/∂v = 0``, so the ``v`` and ``μ`` rows of ``F``
         vanish and its ``u`` rows are the gradient of the augmented problem's reduced
         cost (:func:`.problem.augmented_ocp`): the dummy problem restricted to
-        ``u`` alone. Bounded inputs are kept a relative ``1e-9`` inside their box.
+        ``u`` alone. Bounded inputs are kept a relative :data:`INSIDE` inside their box:
+        under a strong push the optimum of the ``-r_v sqrt`` term lies within
+        ``(Δτ r_v)² (u_max - u_min) / (4 g²)`` of the bound (``g`` the rest of the
+        gradient), 3e-11 for a gate pushed with ``g = 20``, so the floor must be
+        close to the rounding level.
         """
         idx = list(self.aug.bounded_u)
         if not idx:
             return U
         lo, hi = self.ocp.u_lb[idx][:, None], self.ocp.u_ub[idx][:, None]
         U = U.copy()
-        u = np.clip(U[idx], lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+        u = np.clip(U[idx], lo + INSIDE * (hi - lo), hi - INSIDE * (hi - lo))
         v = np.sqrt((u - lo) * (hi - u))
         U[idx] = u
         U[self.nu:self.nu + self.nd] = v

@@ -24,6 +24,11 @@ from solvers.cgmres.options import CgmresOptions
 
 #: relative rounding level of the cost merit (a few hundred ulps of ``J``)
 ROUNDOFF = 1e-13
+#: an accepted step that leaves ``‖F‖ ≤ f_tol`` above this share of its previous value
+#: ends the correction: ``‖F‖`` has reached its rounding level (an input pushed hard
+#: against its bound sits within 1e-11 of it, where one unit in the last place of the
+#: input changes ``F`` by about 1e-6)
+STALL = 0.9
 
 
 class Corrector:
@@ -80,8 +85,9 @@ class Corrector:
         rejects is retried from the same plan with ``ρ`` ten times larger while
         ``ρ < lm_max``; an accepted undamped one divides ``ρ`` by ten (not below
         ``lm_shift``).
-        It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step that cannot be
-        accepted, or after ``iterations`` (``newton_iter``) updates. Returns ``(out,
+        It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step that lowers ``‖F‖ ≤ f_tol``
+        by less than a tenth (:data:`STALL`), at a step that cannot be accepted, or
+        after ``iterations`` (``newton_iter``) updates. Returns ``(out,
         plan, updates, update time)``: ``out`` carries the next state (plan,
         trajectories, cost) as the update function's outputs do, ``plan`` the
         returned unknowns.
@@ -120,14 +126,15 @@ class Corrector:
                     rho *= 10  # a shorter, better conditioned step from the same plan
                     continue
                 break  # no progress: keep the current plan
+            F_prev = F_cur
             plan, F_cur, Xb, Lb, Fu, merit, undamped = found
             cur = dict(plan, U=k.keep_branch(plan["U"]))
             out = dict(new, U=cur["U"], X=cur["X"], Lam=cur["Lam"], Xb=Xb, Lb=Lb, Fu_norm=Fu)
             out["cost"] = None
             if undamped:  # the model held over the whole step: trust it more
                 rho = max(rho / 10, opts.lm_shift)
-            if F_cur <= tol:
-                break
+            if F_cur <= tol or (F_cur <= opts.f_tol and F_cur > STALL * F_prev):
+                break  # converged, or stalled at the rounding level below f_tol
         if out.get("cost", 0.0) is None:  # the cost of the corrected plan, once
             out["cost"] = self.nlp.cost(np.vstack([x0, out["Xb"].T]), cur["U"][: k.nu].T,
                                         x0, p)
