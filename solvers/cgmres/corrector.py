@@ -24,10 +24,10 @@ from solvers.cgmres.options import CgmresOptions
 
 #: relative rounding level of the cost merit (a few hundred ulps of ``J``)
 ROUNDOFF = 1e-13
-#: an accepted step that leaves ``‖F‖ ≤ f_tol`` above this share of its previous value
-#: ends the correction: ``‖F‖`` has reached its rounding level (an input pushed hard
-#: against its bound sits within 1e-11 of it, where one unit in the last place of the
-#: input changes ``F`` by about 1e-6)
+#: a step accepted below the cost's rounding level that leaves ``‖F‖ ≤ f_tol`` above
+#: this share of its previous value ends the correction: ``‖F‖`` has reached its own
+#: rounding level (an input pushed hard against its bound sits within 1e-11 of it,
+#: where one unit in the last place of the input changes ``F`` by about 1e-6)
 STALL = 0.9
 
 
@@ -85,9 +85,10 @@ class Corrector:
         rejects is retried from the same plan with ``ρ`` ten times larger while
         ``ρ < lm_max``; an accepted undamped one divides ``ρ`` by ten (not below
         ``lm_shift``).
-        It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step that lowers ``‖F‖ ≤ f_tol``
-        by less than a tenth (:data:`STALL`), at a step that cannot be accepted, or
-        after ``iterations`` (``newton_iter``) updates. Returns ``(out,
+        It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step accepted below the
+        cost's rounding level that lowers ``‖F‖ ≤ f_tol`` by less than a tenth
+        (:data:`STALL`), at a step that cannot be accepted, or after ``iterations``
+        (``newton_iter``) updates. Returns ``(out,
         plan, updates, update time)``: ``out`` carries the next state (plan,
         trajectories, cost) as the update function's outputs do, ``plan`` the
         returned unknowns.
@@ -127,13 +128,14 @@ class Corrector:
                     continue
                 break  # no progress: keep the current plan
             F_prev = F_cur
-            plan, F_cur, Xb, Lb, Fu, merit, undamped = found
+            plan, F_cur, Xb, Lb, Fu, merit, undamped, resolved = found
             cur = dict(plan, U=k.keep_branch(plan["U"]))
             out = dict(new, U=cur["U"], X=cur["X"], Lam=cur["Lam"], Xb=Xb, Lb=Lb, Fu_norm=Fu)
             out["cost"] = None
             if undamped:  # the model held over the whole step: trust it more
                 rho = max(rho / 10, opts.lm_shift)
-            if F_cur <= tol or (F_cur <= opts.f_tol and F_cur > STALL * F_prev):
+            if F_cur <= tol or (not resolved and F_cur <= opts.f_tol
+                                and F_cur > STALL * F_prev):
                 break  # converged, or stalled at the rounding level below f_tol
         if out.get("cost", 0.0) is None:  # the cost of the corrected plan, once
             out["cost"] = self.nlp.cost(np.vstack([x0, out["Xb"].T]), cur["U"][: k.nu].T,
@@ -187,8 +189,9 @@ class Corrector:
         over a huge curvature) is accepted when it lowers ``‖F‖`` without raising
         ``J`` beyond that level, as in Ipopt's line search.
         ``None`` when no step is accepted; otherwise ``(plan, ‖F‖, X, Λ, ‖H_ū‖,
-        merit, undamped)`` of the accepted plan, ``undamped`` when it took the
-        first step tried.
+        merit, undamped, resolved)`` of the accepted plan, ``undamped`` when it took
+        the first step tried, ``resolved`` unless it was accepted below the cost's
+        rounding level.
         """
         nu = self.k.nu
         clip = self.opts.boundary_rule == "clip"
@@ -213,19 +216,20 @@ class Corrector:
             extras["step"] = alpha
             if merit is None:
                 if best is None or F_t < best[1] or not np.isfinite(best[1]):
-                    best = (plan, F_t, Xb, Lb, Fu, None, alpha == first)
+                    best = (plan, F_t, Xb, Lb, Fu, None, alpha == first, True)
                 if F_t < F_cur:
                     return best
             else:
                 value = self.k.merit(plan["U"], x0, p, cur["t"])
                 noise = ROUNDOFF * max(1.0, abs(merit[0]))
                 taken = float(np.sum(merit[1][:nu] * (plan["U"][:nu] - cur["U"][:nu])))
-                if -taken > noise:  # the cost resolves the step: Armijo
+                resolved = -taken > noise
+                if resolved:  # the cost resolves the step: Armijo
                     ok = value <= merit[0] + 1e-4 * taken + noise
                 else:  # below the cost's rounding: ‖F‖ decides, the cost must not grow
                     ok = F_t < F_cur and value <= merit[0] + noise
                 if np.isfinite(F_t) and ok:
-                    return plan, F_t, Xb, Lb, Fu, (value, G), alpha == first
+                    return plan, F_t, Xb, Lb, Fu, (value, G), alpha == first, resolved
             if not alpha > 0.1:
                 return None
             alpha /= 2
