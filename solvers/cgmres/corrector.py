@@ -29,6 +29,11 @@ ROUNDOFF = 1e-13
 #: rounding level (an input pushed hard against its bound sits within 1e-11 of it,
 #: where one unit in the last place of the input changes ``F`` by about 1e-6)
 STALL = 0.9
+#: an undamped accepted step divides the Levenberg–Marquardt ``ρ`` by this (a rejected
+#: one multiplies it by ten): a third rather than a tenth keeps ``ρ`` from alternating
+#: between a rejected and an accepted value (at the hardest steps measured, 216 instead
+#: of 308 updates)
+LM_DOWN = 3.0
 
 
 class Corrector:
@@ -83,8 +88,8 @@ class Corrector:
         its dummies put back on their manifold first
         (:meth:`.continuation.Continuation.condense`). A step the line search
         rejects is retried from the same plan with ``ρ`` ten times larger while
-        ``ρ < lm_max``; an accepted undamped one divides ``ρ`` by ten (not below
-        ``lm_shift``).
+        ``ρ < lm_max``; an accepted undamped one divides ``ρ`` by three (:data:`LM_DOWN`,
+        not below ``lm_shift``).
         It stops at ``‖F‖ ≤ tol`` (``newton_tol``), at a step accepted below the
         cost's rounding level that lowers ``‖F‖ ≤ f_tol`` by less than a tenth
         (:data:`STALL`), at a step that cannot be accepted, or after ``iterations``
@@ -133,7 +138,7 @@ class Corrector:
             out = dict(new, U=cur["U"], X=cur["X"], Lam=cur["Lam"], Xb=Xb, Lb=Lb, Fu_norm=Fu)
             out["cost"] = None
             if undamped:  # the model held over the whole step: trust it more
-                rho = max(rho / 10, opts.lm_shift)
+                rho = max(rho / LM_DOWN, opts.lm_shift)
             if F_cur <= tol or (not resolved and F_cur <= opts.f_tol
                                 and F_cur > STALL * F_prev):
                 break  # converged, or stalled at the rounding level below f_tol

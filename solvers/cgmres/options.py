@@ -24,7 +24,7 @@ def _never(value: Any) -> Any:
 #: ``preset`` win)
 PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "condensed",
                         "merit": "cost", "boundary_rule": "clip", "lm_shift": 1e-3,
-                        "products": "exact", "newton_iter": 300}
+                        "products": "exact", "newton_iter": 500}
 
 
 class CgmresOptions(BackendOptions):
@@ -36,7 +36,7 @@ class CgmresOptions(BackendOptions):
     ``reinit_tol``. ``pure``: no other solver at all — initialisation by
     Newton–GMRES, no re-solve, and a corrector that is a descent method (condensed
     saturation, cost merit, clipped steps, Levenberg–Marquardt shift ``1e-3``, exact
-    GMRES products, up to 300 updates per call: :data:`PURE`); options given beside
+    GMRES products, up to 500 updates per call: :data:`PURE`); options given beside
     it override these. The variants
     ``cgmres:single-pure`` and ``cgmres:multiple-pure`` select it."""
 
@@ -122,7 +122,7 @@ class CgmresOptions(BackendOptions):
     ``(∂F/∂U + ρ P_u) ΔU = -F`` (``P_u``: the physical inputs' rows; the Riccati
     preconditioner is shifted alike, :mod:`.riccati`); each call starts at this
     value, a rejected step is retried with ``ρ`` ten times larger (up to
-    ``lm_max``) and one accepted without backtracking divides it by ten (not below
+    ``lm_max``) and one accepted without backtracking divides it by three (not below
     this value).
     0: the plain Newton step."""
     merit: Literal["residual", "cost"] = "residual"
