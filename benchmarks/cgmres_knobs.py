@@ -93,7 +93,7 @@ def measure(label: str, network: str, scenario: str, steps: int, seed: int) -> d
     solver.setup(nlp, opts)
     n = int(round(steps / problem.ocp.dt))
     trace = run_closed_loop(problem, solver, nlp, seed=seed, steps=n)
-    points = np.asarray(problem.info["pool_positions"], dtype=float)
+    points = np.asarray(problem.info["map"]["points"], dtype=float)
     robots = [c for c in trace.columns if c.startswith("state_robot")]
     out = {"label": label, "cost": float(trace["stage_cost"].sum()),
            "assisted": assisted_metrics(trace)["assisted_steps"],

@@ -3,7 +3,8 @@
 The public API for writing plugins and scripts:
 
 * a **formulation** is a class with ``build(scenario) -> Problem`` (and optionally
-  ``scenarios()``, ``networks()``, ``description``), registered under the entry-point
+  ``scenarios()``, ``networks()``, ``description``, ``fingerprint()``,
+  ``reference_tables()``), registered under the entry-point
   group ``mpcbench.formulations``;
 * a **solver backend** subclasses :class:`Backend` (options as a
   :class:`BackendOptions` model, :class:`Capabilities` as data, ``prepare`` and
@@ -28,11 +29,12 @@ from mpcbench.errors import (
     UnknownPluginError,
     UnknownVariantError,
 )
+from mpcbench.experiment import ClosedLoop, set_up, simulate
 from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
-from mpcbench.problem import Estimator, MetricSpec, Plant, Problem
+from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTable
 from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
@@ -44,6 +46,7 @@ __all__ = [
     "Backend",
     "BackendOptions",
     "Capabilities",
+    "ClosedLoop",
     "ChanceConstraint",
     "ConfigError",
     "Estimator",
@@ -53,6 +56,7 @@ __all__ = [
     "PlanQuality",
     "Plant",
     "Problem",
+    "ReferenceTable",
     "SolveClock",
     "Solution",
     "Solver",
@@ -71,5 +75,7 @@ __all__ = [
     "register",
     "run_closed_loop",
     "run_metrics",
+    "set_up",
+    "simulate",
     "solver",
 ]

@@ -9,6 +9,8 @@ SX so that the transcription can differentiate and generate code for it.
 
 from __future__ import annotations
 
+import hashlib
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -24,19 +26,21 @@ from mpcbench.errors import FormulationError
 class ChanceConstraint:
     """The chance constraint a formulation's barrier stands for, as data.
 
-    ``P(x_µ,i ≤ upper_i for every i) ≥ theta`` with ``x_µ`` the states of group
-    ``mean_group`` and their variances in ``variance_group`` (thesis (4.29)–(4.30));
-    the stage cost carries it as the relaxed log barrier (4.31). Backends that
-    replace the barrier by another relaxation (the convex-QP's tightening) read
-    the limits from here instead of from a formulation's defaults. Variances are
-    floored at ``variance_floor`` wherever a standard deviation is taken.
+    ``P(x_µ,i ≤ upper_i for every i) ≥ theta`` with ``x_µ`` the states of the OCP's
+    state group ``mean_group`` and their variances those of ``variance_group``
+    (thesis (4.29)–(4.30)); the stage cost carries it as the relaxed log barrier
+    (4.31). Backends that replace the barrier by another relaxation (the convex-QP's
+    tightening) and the metrics read the limits and groups from here instead of from
+    a formulation's defaults. Variances are floored at ``variance_floor`` wherever a
+    standard deviation is taken.
     """
 
     upper: tuple[float, ...]
     theta: float
+    #: state group of the means ``x_µ`` and of their variances, as the OCP names them
+    mean_group: str
+    variance_group: str
     variance_floor: float = 0.0
-    mean_group: str = "level_mean"
-    variance_group: str = "level_variance"
 
     def __post_init__(self) -> None:
         upper = tuple(float(v) for v in np.asarray(self.upper, dtype=float).reshape(-1))
@@ -116,6 +120,20 @@ class OCP:
     cost_terms: Mapping[str, ca.SX] = field(default_factory=dict)
     name: str = "ocp"
     chance_constraint: ChanceConstraint | None = None
+
+    @property
+    def identifier(self) -> str:
+        """``name`` as a C identifier, for generated code and CasADi function names.
+
+        A name that is one already is kept; any other (a hyphen, a space, a non-ASCII
+        letter, a leading digit, as network names from users have) has each other
+        character replaced by ``_`` and a digest of the name appended, so two names
+        never share generated code.
+        """
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", self.name):
+            return self.name
+        digest = hashlib.sha1(self.name.encode()).hexdigest()[:8]
+        return f"ocp_{re.sub(r'[^A-Za-z0-9_]', '_', self.name)}_{digest}"
 
     def __post_init__(self) -> None:
         nx, nu = self.x.numel(), self.u.numel()

@@ -89,8 +89,7 @@ def test_accuracy_against_the_committed_baseline(tmp_path, capsys):
     """CI's accuracy gate: the suite's accuracy part must not regress (exit 0)."""
     code = main(["bench", "--part", "accuracy", "--compare", str(BASELINE),
                  "-o", str(tmp_path), "-q"])
-    out = capsys.readouterr().out
-    assert code == 0, out
+    assert code == 0, (tmp_path / "bench.md").read_text()  # -q: the table is in the file
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert set(saved["metrics"]) == set(json.loads(BASELINE.read_text())["metrics"])
 
@@ -104,7 +103,8 @@ def test_suite_option_overrides():
 
 
 def test_timing_part_reports_ratios_to_the_calibration_around_each_backend():
-    tiny = bench.Suite(name="tiny", version=0, network="1d", settings={"N": 5},
+    tiny = bench.Suite(name="tiny", version=0, formulation="canal",
+                       formulation_options={"network": "1d", "settings": {"N": 5}},
                        scenarios=("1S",), solvers=(("casadi:ipopt", {}), ("casadi:fatrop", {})),
                        timing_steps=4)
     result = bench.run_suite(tiny, parts=("timing",))

@@ -169,7 +169,7 @@ def test_long_pure_closed_loop_1S():
     ipopt.setup(nlp, {})
     ref = run_closed_loop(problem, ipopt, nlp, seed=0)
     assert trace["stage_cost"].sum() <= 1.05 * ref["stage_cost"].sum()
-    points = np.asarray(problem.info["pool_positions"], dtype=float)
+    points = np.asarray(problem.info["map"]["points"], dtype=float)
     names = problem.ocp.state_names
     seen = pools_visited(problem.metrics, trace, names, points, 1.0)
     seen_ref = pools_visited(problem.metrics, ref, names, points, 1.0)

@@ -55,16 +55,19 @@ def _metrics(solver_shift: float, seed: int, theta: float, new: bool) -> dict[st
 
 def write_runs(root, thetas=(0.8, 0.95), seeds=(0, 1), new=True, theta_in_options=True,
                solvers=(("casadi:ipopt", 0.0), ("sqp:osqp", 1.0)),
-               network="1d") -> ResultsStore:
-    """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed."""
+               network="1d", formulation="canal") -> ResultsStore:
+    """Runs of two backends on 1S, per seed and θ; ``sqp:osqp`` costs 1 more on every seed.
+
+    ``network=None`` leaves the option out (a formulation without networks)."""
     store = ResultsStore(root)
     state_names = ["robot_x"] + [f"mean_{p}" for p in POOLS] + [f"var_{p}" for p in POOLS]
     for theta in thetas:
         for label, shift in solvers:
             for seed in seeds:
-                options = {"network": network,
-                           "settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
-                config = {"formulation": "canal", "formulation_options": options,
+                options = {"settings": {"N": 8, **({"theta": theta} if theta_in_options else {})}}
+                if network is not None:
+                    options["network"] = network
+                config = {"formulation": formulation, "formulation_options": options,
                           "scenario": "1S", "solver": label, "solver_label": label,
                           "solver_options": {}, "seed": seed, "duration": float(STEPS)}
                 meta = {"config": config, "metrics": _metrics(shift, seed, theta, new),
@@ -246,3 +249,58 @@ def test_figures_of_runs_on_two_networks_do_not_overwrite_each_other(tmp_path):
     write_report(tmp_path, allow_mixed=True)
     names = {p.name for p in (tmp_path / "figures").glob("run_*.png")}
     assert {"run_1d_1S_casadi-ipopt_seed0.png", "run_2d_1S_casadi-ipopt_seed0.png"} <= names
+
+
+@pytest.mark.parametrize("network, title", [("1d", "Thesis Table 5.1"), ("2d", "Thesis Table 5.2")])
+def test_published_tables_come_from_the_formulation(tmp_path, network, title):
+    write_runs(tmp_path, thetas=(0.8,), network=network)
+    text = tables_markdown(ResultsStore(tmp_path))
+    assert f"{title} (C/GMRES, 50 runs) beside ours" in text
+    assert f"{title} (C/GMRES, 50 runs):" in text  # the MAE table
+
+
+def test_a_formulation_without_published_tables_gets_none(tmp_path):
+    """Runs of the tanks on a scenario the thesis' tables also name: no thesis table."""
+    write_runs(tmp_path, thetas=(0.8,), network=None, formulation="tanks")
+    text = tables_markdown(ResultsStore(tmp_path))
+    assert "Mean MAE per tank" in text and "Thesis" not in text and "thesis" not in text
+
+
+class Greenhouse:
+    """A formulation of this test only: its report must speak of zones and temperatures."""
+
+    name = "greenhouse"
+
+    def __init__(self, settings=None):
+        self.settings = settings
+
+    @classmethod
+    def scenarios(cls):
+        return {"1S": "one robot"}
+
+    def presentation(self):
+        from mpcbench.presentation import Presentation
+
+        return Presentation(case_word="Greenhouse", output_word="zone",
+                            quantity="temperature", unit="°C")
+
+
+CANAL_WORDS = ("pool", "Pool", "level", "Network", "network", "gate", "canal", "Thesis")
+
+
+def test_a_non_canal_formulation_is_reported_in_its_own_words(tmp_path, monkeypatch):
+    from mpcbench import registry
+
+    registry.register("greenhouse", Greenhouse, registry.FORMULATIONS)
+    try:
+        write_runs(tmp_path, network=None, formulation="greenhouse")
+        text = write_report(tmp_path, figures=False)
+    finally:
+        registry.unregister("greenhouse", registry.FORMULATIONS)
+    assert "## Greenhouse `greenhouse` (6 s runs" in text
+    assert "Mean MAE per zone" in text and "true temperature" in text
+    assert "max(0, temperature − limit), in °C" in text
+    assert "worst-zone violation [%]" in text and "every zone within its limit" in text
+    assert "| solver | scenario | runs | P1 |" in text  # columns named by the outputs
+    found = [w for w in CANAL_WORDS if w in text]
+    assert not found, found

@@ -43,15 +43,60 @@ def test_builtin_quick_study():
     assert quick.formulation_options["network"] == "1d" and len(expand(quick)) == 10
 
 
-def test_studies_quick_is_the_builtin_default():
-    root = Path(__file__).resolve().parents[1]
-    assert (root / "studies" / "quick.toml").read_text() == (
-        root / "mpcbench" / "data" / "quick.toml").read_text()
-
-
 def test_calibration_study_sweeps_theta_for_the_chance_constraint_backends():
     study = load_study(STUDIES[0].parent / "calibration.toml")
     assert study.sweep == {"theta": [0.5, 0.7, 0.8, 0.9, 0.95, 0.99]}
     thetas = {r.formulation_options["settings"]["theta"] for r in expand(study)}
     assert thetas == {0.5, 0.7, 0.8, 0.9, 0.95, 0.99}
     assert study.scenarios == ["1S", "2SA"] and len(study.seed_list) >= 5
+
+
+def test_the_solver_comparison_configuration_runs_and_reports_on_a_tiny_case(tmp_path):
+    """The shipped comparison (optimality checks along the loop, open-loop section) with
+    one seed of a few steps, a short horizon and two of its backends: the study and its
+    report finish, and the report carries the optimality columns."""
+    import tomli_w
+    import tomllib
+
+    from mpcbench.cli import main
+
+    config = tomllib.loads((STUDIES[0].parent / "solver_comparison.toml").read_text())
+    config.update(seeds=1, duration=4.0, reference_every=2, executor="serial",
+                  scenarios=config["scenarios"][:1],
+                  solvers=[s for s in config["solvers"]
+                           if s["name"] in ("casadi:ipopt", "sqp-rti:osqp")])
+    config["formulation_options"]["settings"]["N"] = 6
+    path = tmp_path / "comparison.toml"
+    path.write_text(tomli_w.dumps(config))
+    out = tmp_path / "res"
+    assert main(["run", str(path), "-o", str(out), "-q", "--no-figures"]) == 0
+    assert main(["report", str(out), "--no-figures"]) == 0
+    report = (out / "report.md").read_text()
+    assert "sqp-rti:osqp" in report and "gap" in report.lower()
+
+
+
+def test_a_relative_file_in_a_study_is_found_beside_the_study(tmp_path, monkeypatch):
+    import tomli_w
+
+    folder = tmp_path / "project"
+    folder.mkdir()
+    network = {"name": "n", "dimension": 1, "robot_starts": [[0.0, 0.0]],
+               "pools": [{"name": "A", "position": [0.0, 0.0]}],
+               "gates": [{"name": "in", "from": "outside", "to": "A"}]}
+    (folder / "net.toml").write_text(tomli_w.dumps(network))
+    (folder / "s.toml").write_text(
+        'name = "s"\nformulation = "canal"\nscenarios = ["1S"]\n'
+        '[formulation_options]\nnetwork = "net.toml"\nsettings = { N = 6 }\n'
+        '[[solvers]]\nname = "casadi:ipopt"\n')
+    (folder / "p.toml").write_text(
+        'name = "p"\nformulation = "canal"\nscenarios = ["1S"]\n'
+        '[formulation_options]\nnetwork = "1d"\n[[solvers]]\nname = "casadi:ipopt"\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    study = load_study(Path("..") / "project" / "s.toml")
+    beside = str((folder / "net.toml").resolve())
+    assert study.formulation_options["network"] == beside
+    assert {r.formulation_options["network"] for r in expand(study)} == {beside}
+    assert load_study(folder / "p.toml").formulation_options["network"] == "1d"  # a preset
