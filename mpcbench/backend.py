@@ -57,6 +57,10 @@ class Capabilities:
     time_limit: bool = True
     #: how to get a problem it refuses, appended to the refusal (e.g. a formulation option)
     note: str = ""
+    #: what the backend solves instead of the formulation's NLP, in a few words (empty: the
+    #: NLP itself, to its tolerance); a study checks such a backend's applied plans on the
+    #: NLP along the loop by default (:data:`mpcbench.study.APPROXIMATION_CHECK_EVERY`)
+    approximates: str = ""
 
 
 def chance_form(ocp: OCP) -> str | None:

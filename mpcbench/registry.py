@@ -27,7 +27,12 @@ from importlib.metadata import entry_points
 from typing import Any
 
 from mpcbench.backend import capabilities_of, check_variant, refusal
-from mpcbench.errors import ConfigError, SolverUnavailableError, UnknownPluginError
+from mpcbench.errors import (
+    ConfigError,
+    MpcbenchError,
+    SolverUnavailableError,
+    UnknownPluginError,
+)
 from mpcbench.ocp import OCP
 from mpcbench.options import BackendOptions, describe
 
@@ -216,6 +221,17 @@ def pairing_refusal(solver: str, ocp: OCP, formulation: str, scenario: str) -> s
     cls = solver_class(split_solver_name(solver)[0])
     return refusal(capabilities_of(cls), ocp, solver,
                    f"formulation {formulation!r} scenario {scenario!r}")
+
+
+def approximation(solver: str) -> str:
+    """What backend ``solver`` solves instead of the formulation's NLP (its declared
+    :attr:`~mpcbench.backend.Capabilities.approximates`); empty for the NLP itself and for
+    a backend not installed here (which the study's own checks name)."""
+    try:
+        cls = solver_class(split_solver_name(solver)[0])
+    except MpcbenchError:
+        return ""
+    return capabilities_of(cls).approximates
 
 
 def options_text(solver: str) -> str:

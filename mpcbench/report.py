@@ -31,6 +31,7 @@ from mpcbench.presentation import Presentation, presentation_of
 from mpcbench.problem import ReferenceTable
 from mpcbench.results import ResultsStore
 from mpcbench.sections import (
+    approximation_section,
     calibration_section,
     chance_section,
     measure_table,
@@ -295,7 +296,8 @@ def _block_markdown(block: pd.DataFrame, heading: str, words: Presentation,
     ref = reference if reference in labels else choose_reference(labels)
     parts += [chance_section(block, order, words), paired_section(block, ref, words),
               ranking_section(block, words),
-              "### Solvers\n", _markdown(solver_table(block)) + "\n"]
+              "### Solvers\n", _markdown(solver_table(block)) + "\n",
+              approximation_section(block)]
     return "\n".join(p for p in parts if p)
 
 
@@ -385,7 +387,6 @@ def check_consistent(store: ResultsStore) -> None:
         ident = {"formulation_options": comparable_options(options, cfg.get("sweep") or ()),
                  "input_files": files,
                  "duration": cfg.get("duration"),
-                 "reference_every": cfg.get("reference_every", 0),
                  "packages": meta.get("provenance", {}).get("packages")}
         if key not in seen:
             seen[key] = (rid, ident)

@@ -6,7 +6,9 @@
   (:mod:`mpcbench.paired`);
 * :func:`ranking_section` — backends ordered by cost and by violation, with ties;
 * :func:`calibration_section` — promised θ against delivered joint satisfaction
-  (:mod:`mpcbench.calibration`).
+  (:mod:`mpcbench.calibration`);
+* :func:`approximation_section` — which backends solve an approximation of the NLP, and
+  how their applied plans were checked on it.
 
 Each returns ``""`` when the summary lacks what it needs (runs made before a measure
 existed), so old results folders still get the rest of the report.
@@ -19,6 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from mpcbench import registry
 from mpcbench.calibration import calibration_table
 from mpcbench.markdown import difference, fmt, interval, markdown_table, signed, with_ci
 from mpcbench.measures import COMPARED, present
@@ -192,3 +195,24 @@ def regime_and_theta(block: pd.DataFrame) -> str:
     if known:
         text += ", θ = " + ", ".join(f"{t:g}" for t in known)
     return text
+
+
+def approximation_section(block: pd.DataFrame) -> str:
+    """The backends of ``block`` that solve an approximation of the formulation's NLP
+    (:attr:`~mpcbench.backend.Capabilities.approximates`) and how many of their applied
+    plans were checked on the NLP itself, so that their "success" (their own subproblem
+    solved) is not read as the NLP solved."""
+    lines = []
+    for label, runs in block.groupby("solver_label", sort=False):
+        what = registry.approximation(str(runs["solver"].iloc[0]))
+        if not what:
+            continue
+        checks = int(runs["opt_checks"].fillna(0).sum()) if "opt_checks" in runs else 0
+        how = (f"{checks} of its applied plans were checked on the NLP (columns cost_gap_p50, "
+               "cost_gap_max, kkt_p50 and violation_max above)" if checks else
+               "its plans were not checked on the NLP (the study sets reference_every = 0)")
+        lines.append(f"- `{label}` solves {what}: {how}.")
+    if not lines:
+        return ""
+    return ("Backends that do not solve the formulation's NLP itself (their success rate "
+            "counts their own subproblems solved):\n\n" + "\n".join(lines) + "\n")

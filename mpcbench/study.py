@@ -14,7 +14,10 @@ options, seeds, duration and where results go::
     run_time_limit = 3600.0         # s of wall time per run: then it stops, marked
                                     # truncated; default: none
     reference_every = 50            # optimality along the closed loop: every 50th step
-                                    # also solve by a tight reference (default Ipopt)
+                                    # also solve by a tight reference (default Ipopt);
+                                    # default: every 100th step for a backend that solves
+                                    # an approximation (RTI, the convex relaxation,
+                                    # C/GMRES), never for the others; 0: never
     executor = "process"            # "serial", "process" (one worker per core) or "dask"
     address = "tcp://host:8786"     # dask scheduler (default: a local cluster)
 
@@ -70,6 +73,7 @@ from pydantic import (
     model_validator,
 )
 
+from mpcbench import registry
 from mpcbench.errors import ConfigError, one_line, validation_message
 from mpcbench.inputs import with_files_as
 
@@ -146,7 +150,11 @@ class StudySpec(BaseModel):
     #: s of wall time per run: then the solve in progress is stopped and the run ends,
     #: marked truncated; ``None``: no limit per run (each solve still has its own)
     run_time_limit: float | None = Field(None, gt=0)
-    reference_every: int = Field(0, ge=0)
+    #: every how many steps a run also solves the step by ``reference`` and records its
+    #: plan's true NLP cost, violation and gap (``opt_*`` trace columns); ``None``:
+    #: :data:`APPROXIMATION_CHECK_EVERY` for backends whose capabilities declare that they
+    #: solve an approximation, 0 for the others; 0: never
+    reference_every: int | None = Field(None, ge=0)
     reference: SolverSpec = Field(default_factory=lambda: SolverSpec(
         name="casadi:ipopt", options={"tol": 1e-9, "acceptable_iter": 0,
                                       "bound_relax_factor": 0.0, "max_iter": 500}))
@@ -419,11 +427,26 @@ def builtin_study(name: str = "quick") -> StudySpec:
     return parse_study(tomllib.loads(text), source=f"built-in study {name!r}")
 
 
+#: steps between optimality checks of a backend that solves an approximation of the
+#: formulation's NLP, when the study does not set ``reference_every``
+APPROXIMATION_CHECK_EVERY = 100
+
+
+def reference_every_for(study: StudySpec, solver: str) -> int:
+    """How often runs of ``solver`` check their plans against the reference: the study's
+    ``reference_every`` if set, else :data:`APPROXIMATION_CHECK_EVERY` for a backend that
+    declares an approximation (:attr:`~mpcbench.backend.Capabilities.approximates`)."""
+    if study.reference_every is not None:
+        return study.reference_every
+    return APPROXIMATION_CHECK_EVERY if registry.approximation(solver) else 0
+
+
 def expand(study: StudySpec) -> list[RunSpec]:
     """All runs of a study: sweep points × scenarios × solvers × seeds."""
     runs = []
     for point, scenario in itertools.product(study.sweep_points(), study.scenarios):
         for solver in study.solvers:
+            every = reference_every_for(study, solver.name)
             for seed in study.seed_list:
                 runs.append(RunSpec(
                     formulation=study.formulation,
@@ -434,9 +457,9 @@ def expand(study: StudySpec) -> list[RunSpec]:
                     solver_options=dict(solver.options),
                     seed=seed,
                     duration=study.duration,
-                    reference_every=study.reference_every,
+                    reference_every=every,
                     reference=(study.reference.name, dict(study.reference.options))
-                    if study.reference_every else None,
+                    if every else None,
                     solve_time_limit=solver.solve_time_limit or study.solve_time_limit,
                     run_time_limit=study.run_time_limit,
                     on_setup_error=solver.on_setup_error,

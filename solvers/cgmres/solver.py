@@ -82,7 +82,9 @@ class CgmresSolver(Backend):
         path_inequalities=False, one_sided_input_bounds=False, chance_forms=("joint",),
         time_limit=False,
         note="use a form of the problem without them (the canal's default "
-             "chance_form='joint' keeps the chance constraint in the cost)")
+             "chance_form='joint' keeps the chance constraint in the cost)",
+        approximates="one continuation update per step of the NLP's optimality conditions "
+                     "(tracked, not solved to a tolerance)")
     suite = {"single": {}}
 
     def __init__(self, variant: str = "single"):

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from mpcbench.backend import Backend, SolveClock
+from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.errors import ConfigError
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
@@ -59,6 +59,9 @@ class ConvexQpSolver(Backend):
     variants = ("clarabel", "osqp")
     description = "convex-relaxed QP (linearised dynamics, tightened levels) via cvxpy, RTI/SCP"
     Options = ConvexQpOptions
+    capabilities = Capabilities(
+        approximates="a convex QP in place of the NLP (linearised dynamics, a convexified "
+                     "cost, the chance constraint as a tightening of each mean)")
     suite = {"clarabel": {"mode": "rti"}}
 
     def __init__(self, variant: str = "clarabel"):

@@ -250,6 +250,9 @@ class SqpRtiSolver(SqpSolver):
     """SQP real-time iteration: one QP per control step (see module docstring)."""
 
     family = "sqp-rti"
+    capabilities = Capabilities(
+        approximates="one convexified QP per step (real-time iteration), not the NLP to a "
+                     "tolerance")
     description = ("SQP real-time iteration (one convexified QP per step) with qpsolvers "
                    "or HPIPM QPs")
     #: block-wise clipping: one undamped step per sample, so the more conservative
