@@ -67,7 +67,8 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
                           transform=ax["robots"].transAxes)
     ax["robots"].set_ylabel("robot position")
     true_cols = true_columns(names, tr)
-    means, variances = (_state_columns(meta, g) for g in ("level_mean", "level_variance"))
+    means, variances = (_state_columns(meta, g) for g in meta.get(
+        "chance_groups", ("level_mean", "level_variance")))  # runs made before it: canal's
     for i, n in enumerate(names):
         ax["levels"].plot(t, tr[true_cols[i]], color=colors[i], lw=0.8, label=n)
         if i < len(means):

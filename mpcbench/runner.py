@@ -31,6 +31,7 @@ from mpcbench.diskspace import DiskFullError, disk_full, on_full_disk
 from mpcbench.errors import ConfigError, MpcbenchError, one_line
 from mpcbench.experiment import set_up
 from mpcbench.metrics import run_metrics
+from mpcbench.ocp import OCP
 from mpcbench.pool import WorkerDiedError, run_in_worker, run_process_pool
 from mpcbench.preflight import describe, prepare
 from mpcbench.results import ResultsStore
@@ -55,6 +56,13 @@ def provenance() -> dict[str, Any]:
     return {"python": platform.python_version(), "machine": platform.machine(),
             "processor": platform.processor(), "cpus": os.cpu_count(),
             "system": platform.platform(), "packages": pkgs}
+
+
+def _chance_groups(ocp: OCP) -> list[str]:
+    """The state groups of the means and variances the OCP's chance constraint is on
+    (``["", ""]`` without one), for figures that draw them."""
+    cc = ocp.chance_constraint
+    return [cc.mean_group, cc.variance_group] if cc is not None else ["", ""]
 
 
 def _prepared(run: RunSpec):
@@ -105,6 +113,7 @@ def execute_run(run: RunSpec, store_root: str,
             "input_names": list(problem.ocp.input_names),
             "state_groups": {k: list(v) for k, v in problem.ocp.state_groups.items()},
             "input_groups": {k: list(v) for k, v in problem.ocp.input_groups.items()},
+            "chance_groups": _chance_groups(problem.ocp),
             "output_names": list(problem.metrics.names),
             "reference": problem.metrics.reference.tolist(),
             "upper": problem.metrics.upper.tolist(),

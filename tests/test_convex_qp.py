@@ -329,9 +329,12 @@ def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
     assert solver.tightening.z == pytest.approx(tightening_z(0.9, 4, "bonferroni"))
 
 
-def test_level_groups_without_a_chance_constraint_need_the_options(problem):
+def test_an_ocp_without_a_chance_constraint_is_tightened_only_on_named_groups(problem):
     bare = replace(problem.ocp, chance_constraint=None, name="canal_without_cc")
+    assert make("clarabel", Transcription(bare), mode="rti").tightening.n_pools == 0
+    groups = {"mean_group": "level_mean", "variance_group": "level_variance"}
     with pytest.raises(ConfigError, match="states no chance constraint.*'x_max' and 'theta'"):
-        make("clarabel", Transcription(bare), mode="rti")
-    solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8)
+        make("clarabel", Transcription(bare), mode="rti", **groups)
+    solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8,
+                  **groups)
     assert solver.tightening.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)

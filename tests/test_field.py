@@ -29,8 +29,9 @@ def test_registry_builds_every_scenario():
         ocp = form.build(name).ocp
         assert ocp.nx == 2 * drones + 12 and ocp.nu == 2 * drones + 2
         assert ocp.state_groups["robot_position"] == tuple(range(2 * drones))
-        assert len(ocp.state_groups["level_mean"]) == 6
-        assert len(ocp.state_groups["level_variance"]) == 6
+        assert len(ocp.state_groups["temp_mean"]) == 6
+        assert len(ocp.state_groups["temp_variance"]) == 6
+        assert ocp.chance_constraint.mean_group == "temp_mean"
     assert FieldFormulation({"rows": 3, "cols": 3}).build("2drones").ocp.nx == 4 + 18
     with pytest.raises(UnknownPluginError, match="choose from"):
         form.build("3drones")
@@ -80,8 +81,8 @@ def test_dynamics_proximity_and_cost_match_hand_values():
     assert terms["variance_distance"] == pytest.approx(
         0.5 * s.q_v * (d2[0] * 0.02 + d2[1] * 0.3), rel=1e-12)
     assert terms["robot_effort"] == pytest.approx(0.25 * s.r_r * (0.2**4 + 0.1**4), rel=1e-12)
-    flow0 = model.spec.flow_nominal[0]
-    assert terms["gate_effort"] == pytest.approx(0.5 * s.r_p * (0.03 - flow0) ** 2, rel=1e-12)
+    flow0 = model.spec.input_nominal[0]
+    assert terms["input_effort"] == pytest.approx(0.5 * s.r_p * (0.03 - flow0) ** 2, rel=1e-12)
 
 
 def _term_functions(ocp):

@@ -61,8 +61,9 @@ def canal_spec(network: Network, settings: CanalSettings, scenario: Scenario) ->
         reference=net.pool_array("reference"), upper=net.pool_array("max"),
         tracking=np.ones(net.n_pools), initial=net.pool_array("level0"),
         disturbance_variance=sigma2_w, dynamics=dynamics, drift=drift,
-        flows=tuple(net.gate_names), flow_lb=net.flow_bounds[0], flow_ub=net.flow_bounds[1],
-        flow_nominal=np.zeros(net.n_gates), flow_group="gate_flow",
+        inputs=tuple(f"flow_{g}" for g in net.gate_names), input_lb=net.flow_bounds[0],
+        input_ub=net.flow_bounds[1], input_nominal=np.zeros(net.n_gates),
+        input_group="gate_flow",
         robot_lo=lo, robot_hi=hi, robot_starts=net.robot_starts,
         actuation_points=net.actuation_points,
     )

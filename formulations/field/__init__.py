@@ -42,6 +42,6 @@ class FieldFormulation(SensingFormulation):
     def info(self, model: SensingModel) -> dict[str, Any]:
         spec = model.spec
         return {**super().info(model), "cell_positions": spec.points.tolist(),
-                "nominal_flows": spec.flow_nominal.tolist(),
+                "nominal_flows": spec.input_nominal.tolist(),
                 "chance_constraint": {"x_max": spec.upper.tolist(),
                                       "theta": self.settings.theta}}

@@ -97,9 +97,9 @@ def field_spec(s: FieldSettings, scenario: str) -> ProcessSpec:
         tracking=tracking.reshape(-1), initial=reference.copy(),
         disturbance_variance=np.full(n, s.disturbance_variance),
         dynamics=field_dynamics(s),
-        flows=tuple(f"row{r + 1}" for r in range(s.rows)),
-        flow_lb=np.full(s.rows, s.flow_min), flow_ub=np.full(s.rows, s.flow_max),
-        flow_nominal=flows, flow_group="fluid_flow",
+        inputs=tuple(f"flow_row{r + 1}" for r in range(s.rows)),
+        input_lb=np.full(s.rows, s.flow_min), input_ub=np.full(s.rows, s.flow_max),
+        input_nominal=flows, input_group="fluid_flow",
         robot_lo=lo, robot_hi=hi, robot_starts=starts,
         variance_grouping="gain",  # (B_σ² ssgn) P: this family's traces as they were
     )

@@ -220,6 +220,6 @@ def stage_cost_terms(tracking, process_effort, robots: Sequence, points, means, 
         "variance_distance": ca.SX(variance_distance_cost(robots, points, variances,
                                                           settings.q_v)),
         "robot_effort": ca.SX(quartic_effort(robot_inputs, settings.r_r, n_robots)),
-        "gate_effort": ca.SX(process_effort),
+        "input_effort": ca.SX(process_effort),
         "barrier": ca.SX(barrier),
     }

@@ -16,8 +16,9 @@ constraint lifted (:func:`~formulations.sensing.functions.lifted_chance_barrier`
 ``ρ_a ≡ 1`` unless the robots actuate; with no robot (perfect information) ``P ≡ 1``.
 
 State ``x = (x_r, x_µ, x_σ²)``, input ``u = (u_r, u_p[, s])`` ((4.36)); their groups
-are :data:`ROBOT_POSITION`, :data:`MEAN`, :data:`VARIANCE`, :data:`ROBOT_VELOCITY`, the
-spec's flow group and :data:`CHANCE_LIFT`, so that every backend (also the convex-QP
+are :data:`ROBOT_POSITION`, the means and variances (``<kind>_mean``,
+``<kind>_variance``: :func:`mean_group`, :func:`variance_group`), :data:`ROBOT_VELOCITY`,
+the spec's input group and :data:`CHANCE_LIFT`, so that every backend (also the convex-QP
 relaxation, which tightens the means by the variances) applies to every family.
 """
 
@@ -42,7 +43,7 @@ MeanDynamics = Callable[[ca.SX, ca.SX], ca.SX]
 Drift = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 #: state and input groups of the layout (4.36)
-ROBOT_POSITION, MEAN, VARIANCE = "robot_position", "level_mean", "level_variance"
+ROBOT_POSITION = "robot_position"
 ROBOT_VELOCITY, CHANCE_LIFT = "robot_velocity", "chance_lift"
 
 
@@ -72,9 +73,10 @@ class ProcessSpec:
         ``σ²_w`` per output (Wiener increment variance per second).
     dynamics
         ``f_µ(x_µ, applied_flows)`` including the disturbance mean.
-    flows, flow_lb, flow_ub, flow_nominal, flow_group
-        Names, bounds and nominal value of the process inputs (the process-input
-        effort of (4.35) is taken on ``u_p − flow_nominal``), and their input group.
+    inputs, input_lb, input_ub, input_nominal, input_group
+        Names (the OCP's input names), bounds and nominal value of the process inputs
+        ``u_p`` (the process-input effort of (4.35) is taken on ``u_p − input_nominal``),
+        and the name of their input group.
     robot_lo, robot_hi
         Workspace box of each robot, shape ``(d,)``.
     robot_starts
@@ -100,11 +102,11 @@ class ProcessSpec:
     initial: np.ndarray
     disturbance_variance: np.ndarray
     dynamics: MeanDynamics
-    flows: tuple[str, ...]
-    flow_lb: np.ndarray
-    flow_ub: np.ndarray
-    flow_nominal: np.ndarray
-    flow_group: str
+    inputs: tuple[str, ...]
+    input_lb: np.ndarray
+    input_ub: np.ndarray
+    input_nominal: np.ndarray
+    input_group: str
     robot_lo: np.ndarray
     robot_hi: np.ndarray
     robot_starts: np.ndarray
@@ -138,21 +140,31 @@ def check_settings(settings: SensingSettings, robots: int) -> None:
         raise FormulationError("alpha too large: the smooth minimum could make P negative")
 
 
-def state_input_groups(n_robot: int, n_out: int, n_in: int, flow_group: str
+def mean_group(kind: str) -> str:
+    """The state group of the estimated means ``x_µ`` of outputs of ``kind``."""
+    return f"{kind}_mean"
+
+
+def variance_group(kind: str) -> str:
+    """The state group of the predicted variances ``x_σ²`` of outputs of ``kind``."""
+    return f"{kind}_variance"
+
+
+def state_input_groups(n_robot: int, n_out: int, n_in: int, input_group: str, kind: str
                        ) -> tuple[dict[str, tuple[int, ...]], dict[str, tuple[int, ...]]]:
     """Groups of the layout ``x = (x_r, x_µ, x_σ²)``, ``u = (u_r, u_p)`` ((4.36)).
 
-    ``n_robot`` robot coordinates, ``n_out`` outputs (means and variances), ``n_in``
-    process inputs in the group ``flow_group``.
+    ``n_robot`` robot coordinates, ``n_out`` outputs of ``kind`` (means and
+    variances), ``n_in`` process inputs in the group ``input_group``.
     """
     x_groups = {
         ROBOT_POSITION: tuple(range(n_robot)),
-        MEAN: tuple(range(n_robot, n_robot + n_out)),
-        VARIANCE: tuple(range(n_robot + n_out, n_robot + 2 * n_out)),
+        mean_group(kind): tuple(range(n_robot, n_robot + n_out)),
+        variance_group(kind): tuple(range(n_robot + n_out, n_robot + 2 * n_out)),
     }
     u_groups = {
         ROBOT_VELOCITY: tuple(range(n_robot)),
-        flow_group: tuple(range(n_robot, n_robot + n_in)),
+        input_group: tuple(range(n_robot, n_robot + n_in)),
     }
     return x_groups, u_groups
 
@@ -188,7 +200,7 @@ class SensingModel:
             raise FormulationError(f"{spec.name}: actuation needs robots and actuation points")
         self.spec, self.settings = spec, settings
         self.n_r, self.d, self.actuating = robots, spec.dimension, actuating
-        self.n_p, self.n_u = len(spec.outputs), len(spec.flows)
+        self.n_p, self.n_u = len(spec.outputs), len(spec.inputs)
         s, d = settings, self.d
         self.xr = ca.SX.sym("xr", robots * d)
         self.xm = ca.SX.sym("xm", self.n_p)
@@ -236,7 +248,7 @@ class SensingModel:
         s, spec = self.settings, self.spec
         w = np.asarray(spec.tracking, dtype=float)
         tracking = 0.5 * s.q_l * ca.sum1(ca.DM(w) * (self.xm - spec.reference) ** 2)
-        process_effort = 0.5 * s.r_p * ca.sumsqr(self.up - spec.flow_nominal)
+        process_effort = 0.5 * s.r_p * ca.sumsqr(self.up - spec.input_nominal)
         return fn.stage_cost_terms(tracking, process_effort, self.robots, points, self.xm,
                                    self.v, self.ur, self.n_r, spec.upper, s,
                                    log_joint=self.log_joint)
@@ -256,9 +268,9 @@ class SensingModel:
         vel = [f"robot{j + 1}_v{a}" for j in range(self.n_r) for a in axes]
         x_names = (pos + [f"{spec.kind}_{o}" for o in spec.outputs]
                    + [f"var_{o}" for o in spec.outputs])
-        u_names = vel + [f"flow_{q}" for q in spec.flows]
+        u_names = vel + list(spec.inputs)
         x_groups, u_groups = state_input_groups(self.n_r * self.d, self.n_p, self.n_u,
-                                                spec.flow_group)
+                                                spec.input_group, spec.kind)
         if self.log_joint is not None:
             u_names.append("log_joint_probability")
             u_groups[CHANCE_LIFT] = (len(u_names) - 1,)
@@ -277,8 +289,8 @@ class SensingModel:
             l=sum(self.cost_terms.values(), ca.SX(0)),
             l_terminal=ca.SX(0),  # (4.34): no terminal cost
             x_lb=x_lb, x_ub=x_ub,
-            u_lb=np.concatenate([-speed, spec.flow_lb, np.full(lift, -np.inf)]),
-            u_ub=np.concatenate([speed, spec.flow_ub, np.zeros(lift)]),
+            u_lb=np.concatenate([-speed, spec.input_lb, np.full(lift, -np.inf)]),
+            u_ub=np.concatenate([speed, spec.input_ub, np.zeros(lift)]),
             g=self.path_inequalities(),
             horizon=s.N * s.dt, N=s.N,
             state_names=tuple(x_names), input_names=tuple(u_names),
@@ -286,7 +298,8 @@ class SensingModel:
             cost_terms=self.cost_terms, name=spec.name,
             chance_constraint=ChanceConstraint(
                 upper=tuple(np.asarray(spec.upper, dtype=float)), theta=s.theta,
-                mean_group=MEAN, variance_group=VARIANCE, variance_floor=s.variance_floor),
+                mean_group=mean_group(spec.kind), variance_group=variance_group(spec.kind),
+                variance_floor=s.variance_floor),
         )
 
     def metrics(self) -> MetricSpec:

@@ -42,10 +42,10 @@ def tanks_spec(s: TanksSettings, scenario: str) -> ProcessSpec:
         name=f"tanks_{scenario}", kind="level", outputs=TANKS, points=points,
         reference=s.reference * two, upper=s.level_max * two, tracking=two,
         initial=s.level0 * two, disturbance_variance=s.disturbance_variance * two,
-        dynamics=tank_dynamics(s), flows=TANKS, flow_lb=np.zeros(2),
-        flow_ub=s.inflow_max * two,
-        flow_nominal=np.array([s.demand1, s.demand2]),  # steady inflows at equal levels
-        flow_group="gate_flow",
+        dynamics=tank_dynamics(s), inputs=tuple(f"flow_{t}" for t in TANKS),
+        input_lb=np.zeros(2), input_ub=s.inflow_max * two,
+        input_nominal=np.array([s.demand1, s.demand2]),  # steady inflows at equal levels
+        input_group="gate_flow",
         robot_lo=np.array([s.robot_min]), robot_hi=np.array([s.robot_max]),
         robot_starts=np.array([[s.robot_start]]), actuation_points=points,
         variance_grouping="gain",  # (B_σ² ssgn) P: this family's traces as they were

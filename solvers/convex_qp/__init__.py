@@ -60,7 +60,8 @@ the cost and largest constraint violation (the plan's dynamics gaps are those of
 the linearised model), next to the QP's own ``qp_objective``.
 
 Options: :class:`solvers.convex_qp.options.ConvexQpOptions`, a docstring per field.
-OCPs without ``level_mean``/``level_variance`` state groups get no tightening.
+An OCP gets no tightening when neither its chance constraint nor the options
+``mean_group``/``variance_group`` name its mean and variance state groups.
 
 Modules: :mod:`.options`, :mod:`.tightening` (the chance constraint's back-off),
 :mod:`.model` (the parametric QP and its linearisation), :mod:`.solver` (the backend).

@@ -38,7 +38,7 @@ class ConvexQpOptions(TimeLimit, Tolerance):
     x_max: Annotated[float | tuple[float, ...] | None, FromList] = None
     """Upper limit of the tightened means, one value or one per pool; ``none``: the
     OCP's :class:`~mpcbench.ocp.ChanceConstraint` (the formulation's limits). An OCP
-    with level groups but no chance constraint needs it (and ``theta``)."""
+    without a chance constraint needs it (and ``theta``) to be tightened at all."""
     theta: Annotated[float | None, NoneWord] = Field(None, gt=0, lt=1)
     """Joint level ``θ`` of the chance constraint; ``none``: the OCP's."""
     risk_split: Literal["bonferroni", "independent"] = "bonferroni"
@@ -46,6 +46,12 @@ class ConvexQpOptions(TimeLimit, Tolerance):
     as in the thesis' product (4.30) of independent pools."""
     variance_floor: Annotated[float | None, NoneWord] = Field(None, gt=0)
     """Floor of the linearisation variance; ``none``: the OCP's."""
+    mean_group: Annotated[str | None, NoneWord] = None
+    """State group of the tightened means; ``none``: the one the OCP's chance constraint
+    names. An OCP without a chance constraint is tightened only when this,
+    ``variance_group``, ``x_max`` and ``theta`` are given."""
+    variance_group: Annotated[str | None, NoneWord] = None
+    """State group of the variances of those means; ``none``: the chance constraint's."""
     terminal_tightening: bool = True
     """Tighten stage ``N`` too (``false``: stages ``1..N-1``)."""
     slack_weight: Annotated[float | None, NoneWord] = Field(1e2, gt=0)

@@ -37,7 +37,8 @@ def tightening_z(theta: float, n_pools: int, split: str) -> float:
 class Tightening:
     """Limits, level and floor of the tightening: options over the OCP's chance constraint.
 
-    ``n_pools == 0`` (no ``level_mean``/``level_variance`` pair): no tightening.
+    ``n_pools == 0`` (no pair of mean and variance groups, from the OCP's chance
+    constraint or the options ``mean_group``/``variance_group``): no tightening.
     ``stages`` are the tightened stages (``1..N``, or ``1..N-1`` without
     ``terminal_tightening``).
     """
@@ -45,8 +46,9 @@ class Tightening:
     def __init__(self, ocp: OCP, opts: ConvexQpOptions):
         o = opts
         cc = ocp.chance_constraint
-        groups = (cc.mean_group, cc.variance_group) if cc else ("level_mean", "level_variance")
-        mu, var = (tuple(ocp.state_groups.get(g, ())) for g in groups)
+        groups = (o.mean_group or (cc.mean_group if cc else None),
+                  o.variance_group or (cc.variance_group if cc else None))
+        mu, var = (tuple(ocp.state_groups.get(g, ())) if g else () for g in groups)
         self.mu_idx, self.var_idx = np.array(mu, dtype=int), np.array(var, dtype=int)
         self.n_pools = len(mu)
         self.theta = o.theta if o.theta is not None else (cc.theta if cc else None)

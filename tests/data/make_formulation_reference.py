@@ -74,7 +74,7 @@ def expression_values(prob, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """``f``, ``l``, each cost term and ``g`` at :data:`POINTS` random points."""
     ocp = prob.ocp
     x0 = prob.estimator.reset(prob.plant)
-    variances = np.asarray(ocp.state_groups["level_variance"])
+    variances = np.asarray(ocp.state_groups[ocp.chance_constraint.variance_group])
     out: dict[str, list] = {}
     terms = {k: _function(ocp, v) for k, v in ocp.cost_terms.items()}
     funs = ocp.functions()
