@@ -34,6 +34,7 @@ from mpcbench.metrics import run_metrics
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.optimality import PlanQuality, plan_quality
 from mpcbench.options import BackendOptions, TimeLimit, Tolerance, Verbose, WarmStart
+from mpcbench.presentation import Presentation
 from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTable
 from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
@@ -55,6 +56,7 @@ __all__ = [
     "MpcbenchError",
     "PlanQuality",
     "Plant",
+    "Presentation",
     "Problem",
     "ReferenceTable",
     "SolveClock",

@@ -2,9 +2,9 @@
 
 A study's ``settings = {...}`` table is applied to a family's defaults by
 :func:`with_strict_overrides`: unknown names, wrong types (a bool or a string
-where a number belongs, a fraction where an integer belongs) and non-finite
-numbers are refused with one line naming the setting and what it accepts. Ranges
-are the dataclass's own business (its ``__post_init__``).
+where a number belongs, a fraction where an integer belongs, a scalar where a list of
+values belongs) and non-finite numbers are refused with one line naming the setting
+and what it accepts. Ranges are the dataclass's own business (its ``__post_init__``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,15 @@ T = TypeVar("T")
 def strict_value(family: str, name: str, value: Any, current: Any) -> Any:
     """``value`` checked against the type of the default ``current``; a :class:`ConfigError`."""
     where = f"{family} setting {name!r}"
+    if isinstance(current, tuple):  # one value per output, say: each as its default's
+        if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
+            raise ConfigError(f"{where} must be a list of values, got {value!r}")
+        items = list(value)
+        if not items:
+            raise ConfigError(f"{where} must be a non-empty list, got {value!r}")
+        like = current[0] if current else 0.0
+        return tuple(strict_value(family, f"{name}[{i}]", v, like)
+                     for i, v in enumerate(items))
     if isinstance(current, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{where} must be true or false, got {value!r}")
