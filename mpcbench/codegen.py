@@ -16,9 +16,12 @@ Environment
 
 Flags. By default ``-O2 -fPIC -shared`` (:data:`PORTABLE_FLAGS`). A caller whose
 code is dominated by long vector loops asks for :data:`VECTOR_FLAGS` (``-O3
--march=native``, and hidden visibility for everything but CasADi's exported entry
-points, so that calls to its small helpers such as ``casadi_sq`` are direct and
-inlined rather than made through the PLT): the C/GMRES update does. The NLP
+-march=native``; ``-fno-math-errno``, so that ``sqrt`` is the processor's
+instruction rather than a call guarded for ``errno``, which no generated code reads:
+the values are the same, ``sqrt`` being correctly rounded either way; and hidden
+visibility for everything but CasADi's exported entry points, so that calls to its
+small helpers such as ``casadi_sq`` are direct and inlined rather than made through
+the PLT): the C/GMRES update does (``docs/cgmres.md`` gives what each flag bought). The NLP
 functions of the other backends are compiled at ``-O2`` (what each choice
 bought is measured in ``docs/benchmarks.md``). A compiler that
 rejects ``-march=native`` is retried with the portable flags. A ``-march=native``
@@ -42,7 +45,8 @@ import casadi as ca
 #: the default flags
 PORTABLE_FLAGS = "-O2 -fPIC -shared"
 #: for code dominated by long vector loops (vectorised for this CPU)
-VECTOR_FLAGS = "-O3 -march=native -fvisibility=hidden -DGCC_HASCLASSVISIBILITY -fPIC -shared"
+VECTOR_FLAGS = ("-O3 -march=native -fno-math-errno -fvisibility=hidden -DGCC_HASCLASSVISIBILITY"
+                " -fPIC -shared")
 _warned_no_compiler = False
 
 

@@ -65,6 +65,39 @@ def test_native_libraries_are_keyed_by_cpu(tmp_path, monkeypatch):
     assert len(list(tmp_path.glob("toy_*.so"))) == 3
 
 
+def test_no_math_errno_changes_no_value(tmp_path, monkeypatch):
+    """``VECTOR_FLAGS`` inline ``sqrt`` (``-fno-math-errno``): with fused multiply-adds
+    off every value, NaN of a negative argument included, is bitwise the one with
+    ``errno``; with them (``-march=native`` lets the compiler contract ``a b + c``
+    where it likes) the two differ by a rounding at most."""
+    monkeypatch.setenv("MPCBENCH_CACHE", str(tmp_path))
+    monkeypatch.delenv("MPCBENCH_CC", raising=False)
+    monkeypatch.delenv("MPCBENCH_CFLAGS", raising=False)
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    assert "-fno-math-errno" in codegen.VECTOR_FLAGS.split()
+    x = ca.SX.sym("x", 4)
+    y = ca.sqrt(x) * ca.erf(x) + ca.tanh(ca.sqrt(x + 2)) / ca.sqrt(ca.exp(x) + x**2)
+    fun = ca.Function("toy_math", [x], [y])
+
+    def pair(extra: str) -> tuple[ca.Function, ca.Function]:
+        flags = codegen.VECTOR_FLAGS + extra
+        (fast,) = codegen.compile_functions([fun], "toy", flags)
+        (slow,) = codegen.compile_functions([fun], "toy", flags.replace("-fno-math-errno", ""))
+        return fast, slow
+
+    exact, contracted = pair(" -ffp-contract=off"), pair("")
+    assert len(list(tmp_path.glob("toy_*.so"))) == 4
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = rng.uniform(-3, 30, 4)
+        a, b = (np.asarray(f(v)).ravel() for f in exact)
+        assert np.array_equal(a, b, equal_nan=True), (v, a, b)
+        a, b = (np.asarray(f(v)).ravel() for f in contracted)
+        np.testing.assert_allclose(a, b, rtol=1e-15, equal_nan=True)
+    assert np.isnan(np.asarray(exact[0](np.array([-1.0, 1, 2, 3]))).ravel()[0])
+
+
 def test_a_compiler_without_native_flags_gets_the_portable_ones(tmp_path, monkeypatch):
     """A compiler that rejects ``-march=native`` still compiles (no VM fallback, no warning)."""
     real = codegen.find_compiler()
