@@ -39,13 +39,13 @@ import argparse
 import time
 
 import numpy as np
+from mpcbench.solvers.cgmres import CgmresSolver
 
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import assisted_metrics
 from mpcbench.transcription import Transcription
-from solvers.cgmres import CgmresSolver
 
 
 def _median_time(fun, reps: int, batch: int = 10) -> float:

@@ -3,7 +3,7 @@
     python benchmarks/bench_scaling.py [--pools 7 15 30 60] [--robots 1 2 4] [--steps 15]
                                        [--forms joint lifted]
 
-Chain networks (`formulations.canal.network.chain_network`) with the default settings
+Chain networks (`mpcbench.formulations.canal.network.chain_network`) with the default settings
 (N = 30); each backend runs a short closed loop from the same state and seed; the
 median per-step time (first step excluded) is reported, and the growth exponent
 ``b`` of ``time ≈ a · n_pools^b`` is fitted by least squares on log-log axes. Each
@@ -22,9 +22,9 @@ import argparse
 import time
 
 import numpy as np
+from mpcbench.formulations.canal import CanalFormulation
+from mpcbench.formulations.canal.network import Network, chain_network
 
-from formulations.canal import CanalFormulation
-from formulations.canal.network import Network, chain_network
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import MpcbenchError

@@ -6,10 +6,10 @@ split (linearise, QP build, QP solve, globalise; SQP-RTI also preparation /
 feedback), next to ``casadi:ipopt`` and ``casadi:fatrop``; and the fast-path
 speed-up (OSQP / Clarabel updated in place vs rebuilt through qpsolvers) as the
 ratio of median QP build + solve time. SQP runs use ``--preset`` (default
-``mpc``, the speed preset of :class:`solvers.sqp.options.SqpOptions`).
+``mpc``, the speed preset of :class:`mpcbench.solvers.sqp.options.SqpOptions`).
 
 Full SQP tries every QP first by the Riccati active-set step
-(:mod:`solvers.sqp.active_set`; ``as_mean``: QPs per step solved that way); the
+(:mod:`mpcbench.solvers.sqp.active_set`; ``as_mean``: QPs per step solved that way); the
 ``(QP solver only)`` rows switch it off, so they measure the QP solver itself,
 and the fast-path ratio of full SQP compares those. ``sqp:osqp (δ ≤ 1e-5)`` is
 the default with the eigenvalue-floor cap ``regularization`` raised from 1e-8 to
@@ -37,13 +37,13 @@ import time
 
 import numpy as np
 import pandas as pd
+from mpcbench.solvers.sqp import SqpSolver
 
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
-from solvers.sqp import SqpSolver
 
 SPLIT = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 
@@ -179,7 +179,7 @@ def main() -> None:
     ap.add_argument("--ipopt-seeds", type=int, default=2,
                     help="seeds for casadi solvers in part 2 (the first ones of --seeds)")
     ap.add_argument("--preset", default="mpc", choices=("mpc", "accurate"),
-                    help="SQP option preset (see solvers.sqp.options)")
+                    help="SQP option preset (see mpcbench.solvers.sqp.options)")
     ap.add_argument("--cl-steps", type=int, default=None, help="steps of part 2 (default: full)")
     ap.add_argument("--cl-solvers", nargs="*", default=["sqp-rti:osqp", "casadi:ipopt"])
     ap.add_argument("--skip-timing", action="store_true")

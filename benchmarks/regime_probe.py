@@ -2,7 +2,7 @@
 
 For each disturbance variance rate given (and the mean), runs the closed loop of
 every scenario asked for and prints, per run, the criteria a regime is chosen by
-(:mod:`formulations.canal.defaults`): the share of steps with ``Π p − θ < 0.05``
+(:mod:`mpcbench.formulations.canal.defaults`): the share of steps with ``Π p − θ < 0.05``
 (``chance_active_share``), the median margin, the worst pool's violation share,
 the mean predicted violation (4.29), the mean MAE and how many pools a robot came
 within ``R`` of. Results go to ``<output>/<variance>/`` as a normal results folder
@@ -17,8 +17,8 @@ import argparse
 from pathlib import Path
 
 import pandas as pd
+from mpcbench.formulations.canal import TABLE_SCENARIOS, CanalFormulation
 
-from formulations.canal import TABLE_SCENARIOS, CanalFormulation
 from mpcbench.markdown import markdown_table
 from mpcbench.metrics import pools_visited
 from mpcbench.results import ResultsStore

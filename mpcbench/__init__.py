@@ -19,6 +19,8 @@ See the README section "Adding a plugin" for complete, tested examples.
 
 from __future__ import annotations
 
+from pathlib import Path as _Path
+
 from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import (
@@ -39,6 +41,22 @@ from mpcbench.problem import Estimator, MetricSpec, Plant, Problem, ReferenceTab
 from mpcbench.registry import formulation, pairing_refusal, register, solver
 from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
+
+
+def _resolve_source_folders() -> None:
+    """Let a source checkout (the repository on ``PYTHONPATH``, nothing installed) import
+    ``mpcbench.formulations`` and ``mpcbench.solvers`` from the top-level folders
+    ``formulations/`` and ``solvers/``, as an install does through pyproject's
+    ``package-dir`` mapping."""
+    here = _Path(__file__).resolve().parent
+    root = here.parent
+    if (here / "formulations").is_dir():  # an installed wheel: the folders are inside
+        return
+    if all((root / name / "__init__.py").is_file() for name in ("formulations", "solvers")):
+        __path__.append(str(root))  # noqa: F821 (the package's own search path)
+
+
+_resolve_source_folders()
 
 __version__ = "0.1.0"
 

@@ -24,8 +24,8 @@ formulation from these names alone.
 
 from __future__ import annotations
 
-from formulations.sensing.formulation import Scenario, SensingFormulation, scenario_table
-from formulations.sensing.functions import (
+from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation, scenario_table
+from mpcbench.formulations.sensing.functions import (
     chance_barrier,
     combine_proximities,
     lifted_chance_barrier,
@@ -35,15 +35,15 @@ from formulations.sensing.functions import (
     stage_cost_terms,
     variance_rate,
 )
-from formulations.sensing.model import (
+from mpcbench.formulations.sensing.model import (
     ProcessSpec,
     SensingModel,
     check_settings,
     mean_group,
     variance_group,
 )
-from formulations.sensing.settings import SensingSettings
-from formulations.sensing.simulation import SensingEstimator, SensingPlant
+from mpcbench.formulations.sensing.settings import SensingSettings
+from mpcbench.formulations.sensing.simulation import SensingEstimator, SensingPlant
 
 __all__ = [
     "ProcessSpec", "Scenario", "SensingEstimator", "SensingFormulation", "SensingModel",

@@ -12,6 +12,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
+from mpcbench.solvers.cgmres import CgmresSolver
+from mpcbench.solvers.cgmres.gmres import fdgmres
+from mpcbench.solvers.cgmres.problem import augmented_ocp, margin_barrier, margin_barrier_np
+from mpcbench.solvers.cgmres.residual import HorizonResidual, stage_functions
+from mpcbench.solvers.cgmres.riccati import RiccatiPreconditioner, riccati_functions
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
@@ -19,12 +25,6 @@ from mpcbench.errors import ConfigError
 from mpcbench.metrics import pools_visited
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.casadi_nlp import CasadiNlpSolver
-from solvers.cgmres import CgmresSolver
-from solvers.cgmres.gmres import fdgmres
-from solvers.cgmres.problem import augmented_ocp, margin_barrier, margin_barrier_np
-from solvers.cgmres.residual import HorizonResidual, stage_functions
-from solvers.cgmres.riccati import RiccatiPreconditioner, riccati_functions
 
 N_TEST = 10
 

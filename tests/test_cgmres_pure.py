@@ -1,6 +1,6 @@
 """Tests of pure C/GMRES (``cgmres:*-pure``): its pieces against independent truth.
 
-* the cost merit against the augmented NLP of :func:`solvers.cgmres.problem.augmented_ocp`
+* the cost merit against the augmented NLP of :func:`mpcbench.solvers.cgmres.problem.augmented_ocp`
   (the dummies eliminated by hand, solved by the common transcription), and its
   gradient against finite differences of that NLP's cost;
 * the Levenberg–Marquardt step against a dense solve of ``(J + ρ P_u) d = -F`` with ``J``
@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpcbench.solvers.cgmres import CgmresSolver
+from mpcbench.solvers.cgmres.problem import augmented_ocp
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
 from mpcbench.metrics import assisted_metrics, pools_visited
 from mpcbench.transcription import Transcription
-from solvers.cgmres import CgmresSolver
-from solvers.cgmres.problem import augmented_ocp
 
 
 @pytest.fixture(scope="module")

@@ -96,7 +96,7 @@ def _set_up(name: str, options: dict, formulation: str):
 
 def test_every_shipped_formulation_has_a_small_instance():
     shipped = {name for name, entry in registry.plugins(registry.FORMULATIONS).items()
-               if entry.ok and entry.target.startswith("formulations.")}
+               if entry.ok and entry.target.startswith("mpcbench.formulations.")}
     assert shipped == set(SMALL)
 
 
@@ -210,8 +210,9 @@ def test_adding_a_backend_is_one_class_and_its_registration():
 @pytest.mark.parametrize("policy", ["fail", "skip"])
 def test_a_study_refuses_an_impossible_pairing_before_any_set_up(tmp_path, capsys, monkeypatch,
                                                                  policy):
+    from mpcbench.solvers.cgmres import CgmresSolver
+
     from mpcbench.cli import main
-    from solvers.cgmres import CgmresSolver
 
     calls: list[str] = []
     monkeypatch.setattr(CgmresSolver, "prepare", lambda self, *a: calls.append(self.name))

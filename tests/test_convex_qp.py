@@ -15,13 +15,13 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 import pytest
+from mpcbench.solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 
 VARIANTS = ConvexQpSolver.available_variants()
 N = 10
@@ -310,8 +310,8 @@ def test_short_closed_loop(variant, problem, nlp):
 
 # ------------------------------------------------ limits from the formulation
 def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
-    from formulations.canal import CanalFormulation
-    from formulations.canal.network import Network, chain_network
+    from mpcbench.formulations.canal import CanalFormulation
+    from mpcbench.formulations.canal.network import Network, chain_network
 
     data = chain_network(4, 1)
     for i, pool in enumerate(data["pools"]):

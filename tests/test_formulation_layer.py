@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mpcbench.formulations.sensing import Scenario, SensingEstimator, SensingPlant, SensingSettings
 
-from formulations.sensing import Scenario, SensingEstimator, SensingPlant, SensingSettings
 from mpcbench import registry
 from mpcbench.errors import ConfigError, FormulationError
 

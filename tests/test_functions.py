@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from formulations.canal import CanalFormulation
-from formulations.sensing import functions as fn
+from mpcbench.formulations.canal import CanalFormulation
+from mpcbench.formulations.sensing import functions as fn
 
 
 def val(expr) -> float:

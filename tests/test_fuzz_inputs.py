@@ -6,8 +6,8 @@ import copy
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mpcbench.formulations.canal.network import Network
 
-from formulations.canal.network import Network
 from mpcbench.cli import main
 from mpcbench.errors import ConfigError
 from mpcbench.study import parse_study

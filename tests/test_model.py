@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpcbench.formulations.canal import CanalFormulation
 
-from formulations.canal import CanalFormulation
 from mpcbench.errors import FormulationError, UnknownPluginError
 
 
@@ -79,7 +79,7 @@ def test_unknown_scenario_and_setting():
 
 
 def test_any_number_of_robots_and_generated_chain_networks():
-    from formulations.canal.network import Network, chain_network
+    from mpcbench.formulations.canal.network import Network, chain_network
 
     net = Network.from_dict(chain_network(15, robots=4))
     assert net.n_pools == 15 and net.n_gates == 16

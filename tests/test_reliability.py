@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 import pytest
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.casadi_nlp import CasadiNlpSolver
 
 
 def _ipopt(tr, **opts):
@@ -166,7 +166,7 @@ def test_faulty_backends_are_survived_by_the_loop(small_1s):
 
 
 def test_cgmres_made_to_diverge_fails_cleanly_in_closed_loop(small_1s):
-    from solvers.cgmres import CgmresSolver
+    from mpcbench.solvers.cgmres import CgmresSolver
 
     problem, tr = small_1s
     solver = CgmresSolver("single")
@@ -179,8 +179,7 @@ def test_cgmres_made_to_diverge_fails_cleanly_in_closed_loop(small_1s):
 
 def test_a_qp_solver_that_raises_is_a_failed_status(small_1s, monkeypatch):
     import qpsolvers
-
-    from solvers.sqp import SqpSolver
+    from mpcbench.solvers.sqp import SqpSolver
 
     problem, tr = small_1s
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpcbench.formulations.canal import CanalFormulation
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
-from formulations.canal import CanalFormulation
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import pools_visited, run_metrics
 from mpcbench.transcription import Transcription
-from solvers.casadi_nlp import CasadiNlpSolver
 
 pytestmark = pytest.mark.slow
 

@@ -20,6 +20,11 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
+from mpcbench.solvers.sqp import SqpRtiSolver, SqpSolver
+from mpcbench.solvers.sqp.evaluator import NlpEvaluator
+from mpcbench.solvers.sqp.hessian import BlockConvexifier, lower_to_dense
+from mpcbench.solvers.sqp.hpipm import HpipmBackend, stage_row_order
+from mpcbench.solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
@@ -33,11 +38,6 @@ from mpcbench.kkt import (
 )
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.sqp import SqpRtiSolver, SqpSolver
-from solvers.sqp.evaluator import NlpEvaluator
-from solvers.sqp.hessian import BlockConvexifier, lower_to_dense
-from solvers.sqp.hpipm import HpipmBackend, stage_row_order
-from solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")
 #: the QP solver solves every QP (the default tries the Riccati active-set step first)
@@ -178,7 +178,7 @@ def test_riccati_convexification_keeps_the_qp_solution(small):
 
     With bounds fixed at ``d̄`` on the active set (equality rows) and no ``R̃``
     modified, both QPs must have the same step, and the recovered multipliers
-    must be the original QP's (closed form of :mod:`solvers.sqp.riccati`).
+    must be the original QP's (closed form of :mod:`mpcbench.solvers.sqp.riccati`).
     """
     _, tr, _, refs = small
     ref = refs[1]

@@ -98,7 +98,7 @@ def test_the_run_time_limit_stops_a_hanging_solve_and_truncates(small_1s):
 
 
 def test_limits_that_are_not_reached_change_nothing(small_1s):
-    from solvers.casadi_nlp import CasadiNlpSolver
+    from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
     problem, tr = small_1s
     solver = CasadiNlpSolver("ipopt")

@@ -4,7 +4,7 @@
 of Table 5.1's row "1 robot S". Scenarios: ``none``, ``1S``, ``2S``, ``1SA``, ``2SA``
 (and ``<n>S``/``<n>SA`` for any team). Networks: the presets ``1d`` and ``2d`` or a
 TOML file (see :mod:`.network`). The canal is a process description (:mod:`.model`)
-on the shared chapter-3 layer :mod:`formulations.sensing`; what only canals have is
+on the shared chapter-3 layer :mod:`mpcbench.formulations.sensing`; what only canals have is
 here: the network, the gates, the disturbance regimes (:mod:`.defaults`), the
 thesis' published tables (:mod:`.published`) and the choice of the lifted chance form.
 """
@@ -15,12 +15,13 @@ import re
 from pathlib import Path
 from typing import Any
 
-from formulations.canal.defaults import DEFAULTS, CanalSettings
-from formulations.canal.model import SCENARIOS, canal_spec
-from formulations.canal.network import Network, preset_names
-from formulations.canal.published import PUBLISHED
-from formulations.sensing.formulation import Scenario, SensingFormulation
-from formulations.sensing.model import ProcessSpec, SensingModel
+from mpcbench.formulations.canal.defaults import DEFAULTS, CanalSettings
+from mpcbench.formulations.canal.model import SCENARIOS, canal_spec
+from mpcbench.formulations.canal.network import Network, preset_names
+from mpcbench.formulations.canal.published import PUBLISHED
+from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation
+from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
+
 from mpcbench.errors import UnknownPluginError
 from mpcbench.presentation import Presentation
 from mpcbench.problem import ReferenceTable
@@ -39,7 +40,7 @@ class CanalFormulation(SensingFormulation):
     network
         Preset name (``"1d"``, ``"2d"``) or path to a network TOML file.
     settings
-        Overrides of :class:`~formulations.canal.defaults.CanalSettings` by name.
+        Overrides of :class:`~mpcbench.formulations.canal.defaults.CanalSettings` by name.
     """
 
     name = "canal"

@@ -7,7 +7,7 @@ crosses the 1D network in 20 s, so in scenario ``1S`` the robot has to patrol.
 
 The numerical choices the canal shares with every robot-sensed family (``eps``
 and ``dt`` for a stable Euler step of (4.12), ``variance_floor``, ``barrier_delta``)
-are explained in :mod:`formulations.sensing.settings`.
+are explained in :mod:`mpcbench.formulations.sensing.settings`.
 
 **Disturbance regimes** (:data:`REGIMES`). ``calm`` keeps the earlier values
 (withdrawal 1e-3, variance rate 1e-3 per s): the joint probability stays far above
@@ -35,7 +35,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
-from formulations.sensing.settings import SensingSettings
+from mpcbench.formulations.sensing.settings import SensingSettings
+
 from mpcbench.errors import ConfigError
 
 #: ``binding``'s withdrawal (level units per s) and variance rate (level² per s)
@@ -75,7 +76,7 @@ DEFAULT_REGIME = "binding"
 
 @dataclass(frozen=True)
 class CanalSettings(SensingSettings):
-    """:class:`~formulations.sensing.settings.SensingSettings` plus the canal's own numbers.
+    """:class:`~mpcbench.toolkit.SensingSettings` plus the canal's own numbers.
 
     The disturbance (4.1) comes from a named regime, each value overridable; ``R``
     and ``duration`` are the canal's.

@@ -1,4 +1,4 @@
-"""A canal network as a :class:`~formulations.sensing.model.ProcessSpec`, (4.1)–(4.9).
+"""A canal network as a :class:`~mpcbench.formulations.sensing.model.ProcessSpec`, (4.1)–(4.9).
 
 The outputs are the pools' levels, the process inputs the gate flows; the mean
 levels follow (4.9) with the gates scaled by robot proximity when the robots
@@ -9,7 +9,7 @@ actuate (3.6)::
 with ``A_p``, ``B_p`` from the network (:mod:`.network`) and the disturbance mean
 ``µ_w`` and variance rate ``σ²_w`` per pool from the settings' regime. The rest of
 the model — variances (4.12)–(4.15), chance barrier (4.29)–(4.31), cost (4.35) —
-is the shared :class:`~formulations.sensing.model.SensingModel`.
+is the shared :class:`~mpcbench.formulations.sensing.model.SensingModel`.
 
 Scenarios: the rows of Tables 5.1/5.2 (:data:`SCENARIOS`); with no robot
 (``none``, every level measured by a fixed sensor) ``P ≡ 1`` and the variance
@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-
-from formulations.canal.defaults import CanalSettings
-from formulations.canal.network import Network
-from formulations.sensing.formulation import Scenario, scenario_table
-from formulations.sensing.model import Drift, MeanDynamics, ProcessSpec
+from mpcbench.formulations.canal.defaults import CanalSettings
+from mpcbench.formulations.canal.network import Network
+from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
+from mpcbench.formulations.sensing.model import Drift, MeanDynamics, ProcessSpec
 
 SCENARIOS: dict[str, Scenario] = scenario_table(
     Scenario("none", 0, False, "no robot; every level measured exactly (baseline)"),

@@ -44,9 +44,9 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+from mpcbench.formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
 from mpcbench.errors import ConfigError, validation_message
 
 if sys.version_info >= (3, 11):
@@ -146,7 +146,7 @@ class Network:
         names = preset_names()
         if name not in names:
             raise ConfigError(f"unknown network preset {name!r}; shipped: {', '.join(names)}")
-        text = resources.files("formulations.canal").joinpath("networks", f"{name}.toml")
+        text = resources.files("mpcbench.formulations.canal").joinpath("networks", f"{name}.toml")
         return cls.from_dict(tomllib.loads(text.read_text()), source=f"preset {name}")
 
     @classmethod
@@ -331,6 +331,6 @@ def chain_network(n_pools: int, robots: int = 1, spacing: float = 2.5,
 
 
 def preset_names() -> list[str]:
-    folder = resources.files("formulations.canal").joinpath("networks")
+    folder = resources.files("mpcbench.formulations.canal").joinpath("networks")
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir()
                   if p.name.endswith(".toml"))

@@ -2,7 +2,7 @@
 
 Rows: scenario name as used by the canal formulation; columns: pools 1..7. Values
 as printed in the thesis (mean over 50 runs of 2000 s, C/GMRES). The canal offers
-them through :meth:`~formulations.canal.CanalFormulation.reference_tables`.
+them through :meth:`~mpcbench.formulations.canal.CanalFormulation.reference_tables`.
 """
 
 from __future__ import annotations

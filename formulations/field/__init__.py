@@ -2,17 +2,18 @@
 
 ``FieldFormulation().build("1drone")`` gives the :class:`~mpcbench.problem.Problem`;
 scenarios ``fixed``, ``1drone``, ``2drones`` (see :mod:`.model`); every number in
-:mod:`.defaults`. The chapter-3 machinery is the shared :mod:`formulations.sensing`.
+:mod:`.defaults`. The chapter-3 machinery is the shared :mod:`mpcbench.formulations.sensing`.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from formulations.field.defaults import DEFAULTS, FieldSettings
-from formulations.field.model import SCENARIOS, field_spec
-from formulations.sensing.formulation import Scenario, SensingFormulation
-from formulations.sensing.model import ProcessSpec, SensingModel
+from mpcbench.formulations.field.defaults import DEFAULTS, FieldSettings
+from mpcbench.formulations.field.model import SCENARIOS, field_spec
+from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation
+from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
+
 from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "FieldFormulation", "FieldSettings"]
@@ -24,7 +25,7 @@ class FieldFormulation(SensingFormulation):
     Parameters
     ----------
     settings
-        Overrides of :class:`~formulations.field.defaults.FieldSettings` by name
+        Overrides of :class:`~mpcbench.formulations.field.defaults.FieldSettings` by name
         (e.g. ``{"rows": 3, "cols": 3, "N": 10}``).
     """
 

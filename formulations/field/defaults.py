@@ -37,12 +37,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from formulations.sensing.settings import SensingSettings
+from mpcbench.formulations.sensing.settings import SensingSettings
 
 
 @dataclass(frozen=True)
 class FieldSettings(SensingSettings):
-    """:class:`~formulations.sensing.settings.SensingSettings` plus the field's own numbers."""
+    """:class:`~mpcbench.toolkit.SensingSettings` plus the field's own numbers."""
 
     rows: int = 2  # collector loops (one flow each)
     cols: int = 3  # cells per loop, in series

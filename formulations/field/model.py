@@ -1,4 +1,4 @@
-"""The solar field as a :class:`~formulations.sensing.model.ProcessSpec` (see :mod:`.defaults`).
+"""The solar field as a :class:`~mpcbench.toolkit.ProcessSpec` (see :mod:`.defaults`).
 
 Scenarios: ``fixed`` (no drone; every cell measured exactly, the perfect-information
 baseline), ``1drone`` and ``2drones`` (mobile sensors in the plane, accuracy (3.3)).
@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+from mpcbench.formulations.field.defaults import FieldSettings
+from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
+from mpcbench.formulations.sensing.model import ProcessSpec
 from scipy.optimize import brentq
 
-from formulations.field.defaults import FieldSettings
-from formulations.sensing.formulation import Scenario, scenario_table
-from formulations.sensing.model import ProcessSpec
 from mpcbench.errors import FormulationError
 
 SCENARIOS: dict[str, Scenario] = scenario_table(

@@ -10,10 +10,10 @@ family derives from. This package imports no family; it is a library for
 formulation plugins, not a plugin itself.
 """
 
-from formulations.sensing.formulation import Scenario, SensingFormulation, scenario_table
-from formulations.sensing.model import ProcessSpec, SensingModel, check_settings
-from formulations.sensing.settings import SensingSettings
-from formulations.sensing.simulation import SensingEstimator, SensingPlant
+from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation, scenario_table
+from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel, check_settings
+from mpcbench.formulations.sensing.settings import SensingSettings
+from mpcbench.formulations.sensing.simulation import SensingEstimator, SensingPlant
 
 __all__ = ["ProcessSpec", "Scenario", "SensingEstimator", "SensingFormulation",
            "SensingModel", "SensingPlant", "SensingSettings", "check_settings",

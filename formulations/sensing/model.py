@@ -12,7 +12,7 @@ references and limits — and :class:`SensingModel` builds the controller's mode
 with the stage cost (4.35) — tracking, distance times variance, quartic robot
 effort, process-input effort, and the relaxed barrier (4.31) on the joint
 satisfaction probability (4.29)–(4.30) of ``x_µ,i ≤ x_max,i``, or the same
-constraint lifted (:func:`~formulations.sensing.functions.lifted_chance_barrier`).
+constraint lifted (:func:`~mpcbench.formulations.sensing.functions.lifted_chance_barrier`).
 ``ρ_a ≡ 1`` unless the robots actuate; with no robot (perfect information) ``P ≡ 1``.
 
 State ``x = (x_r, x_µ, x_σ²)``, input ``u = (u_r, u_p[, s])`` ((4.36)); their groups
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from mpcbench.formulations.sensing import functions as fn
+from mpcbench.formulations.sensing.settings import SensingSettings
 
-from formulations.sensing import functions as fn
-from formulations.sensing.settings import SensingSettings
 from mpcbench.errors import FormulationError
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.problem import MetricSpec
@@ -87,7 +87,7 @@ class ProcessSpec:
         ``dynamics`` on numbers, for plant and estimator; ``None``: ``dynamics``
         evaluated as a CasADi function.
     variance_grouping
-        How (4.12) groups its product (:func:`~formulations.sensing.functions.variance_rate`):
+        How (4.12) groups its product (:func:`~mpcbench.toolkit.variance_rate`):
         ``"input"`` as written, ``"gain"`` for the same up to rounding. A closed loop
         amplifies rounding, so a family keeps the grouping its results were made with.
     """

@@ -8,7 +8,7 @@ rest the thesis leaves open; the numerical ones are chosen as follows:
 * ``eps = 0.04`` and ``dt = 1 s``: the variance equation (4.12) has slope
   ``∂v̇/∂v = B_σ² P / √ε`` at its floor; explicit Euler keeps every variance above
   ``v_min`` exactly when ``Δτ |B_σ²| / √ε < 1`` (here 0.5). The model checks this
-  when it is built (:func:`~formulations.sensing.model.check_settings`). With the
+  when it is built (:func:`~mpcbench.formulations.sensing.model.check_settings`). With the
   thesis-like ``ε = 1e-4`` the slope is −10 and Euler steps drive variances negative.
 * ``variance_floor``: the CDF (4.29) uses a smoothly floored variance, so a
   solver's iterate with a negative variance still gets a finite probability.

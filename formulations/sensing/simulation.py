@@ -2,7 +2,7 @@
 
 A process with outputs ``x`` (levels, temperatures, ...) is observed by mobile
 robots and, when they actuate, driven through inputs scaled by their proximity.
-Both are built from a :class:`~formulations.sensing.model.SensingModel`; its
+Both are built from a :class:`~mpcbench.formulations.sensing.model.SensingModel`; its
 process' mean dynamics ``f_µ`` (the spec's ``drift`` on numbers, or its
 ``dynamics`` evaluated) drive both.
 
@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+from mpcbench.formulations.sensing.model import Drift, SensingModel
 
-from formulations.sensing.model import Drift, SensingModel
 from mpcbench.trace import true_column
 
 

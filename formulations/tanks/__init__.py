@@ -3,7 +3,7 @@
 ``TanksFormulation().build("sensing")`` gives the :class:`~mpcbench.problem.Problem`;
 scenarios ``fixed``, ``sensing``, ``actuating`` (see :mod:`.model`); every number in
 :mod:`.defaults`. The chapter-3 machinery (proximity (3.3), estimator (3.4), variance
-(4.12), relaxed chance barrier (4.31)) is the shared :mod:`formulations.sensing`, on
+(4.12), relaxed chance barrier (4.31)) is the shared :mod:`mpcbench.formulations.sensing`, on
 which the canal and field families stand too.
 """
 
@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from formulations.sensing.formulation import Scenario, SensingFormulation
-from formulations.sensing.model import ProcessSpec, SensingModel
-from formulations.tanks.defaults import DEFAULTS, TanksSettings
-from formulations.tanks.model import SCENARIOS, tanks_spec
+from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation
+from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
+from mpcbench.formulations.tanks.defaults import DEFAULTS, TanksSettings
+from mpcbench.formulations.tanks.model import SCENARIOS, tanks_spec
+
 from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "TanksFormulation", "TanksSettings"]
@@ -26,7 +27,7 @@ class TanksFormulation(SensingFormulation):
     Parameters
     ----------
     settings
-        Overrides of :class:`~formulations.tanks.defaults.TanksSettings` by name.
+        Overrides of :class:`~mpcbench.formulations.tanks.defaults.TanksSettings` by name.
     """
 
     name = "tanks"

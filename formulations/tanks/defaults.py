@@ -24,12 +24,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from formulations.sensing.settings import SensingSettings
+from mpcbench.formulations.sensing.settings import SensingSettings
 
 
 @dataclass(frozen=True)
 class TanksSettings(SensingSettings):
-    """:class:`~formulations.sensing.settings.SensingSettings` plus the tanks' own numbers."""
+    """:class:`~mpcbench.toolkit.SensingSettings` plus the tanks' own numbers."""
 
     position1: float = 0.0  # measurement point (and valve) of tank 1 on the line
     position2: float = 4.0  # measurement point (and valve) of tank 2

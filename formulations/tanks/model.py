@@ -1,4 +1,4 @@
-"""The two-tank process of Figure 3.1 as a :class:`~formulations.sensing.model.ProcessSpec`.
+"""The two-tank process of Figure 3.1 as a :class:`~mpcbench.toolkit.ProcessSpec`.
 
 Scenarios: ``fixed`` (no robot; both levels measured exactly, the perfect-information
 baseline), ``sensing`` (one robot measuring with the accuracy (3.3)) and ``actuating``
@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-
-from formulations.sensing.formulation import Scenario, scenario_table
-from formulations.sensing.model import ProcessSpec
-from formulations.tanks.defaults import TanksSettings
+from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
+from mpcbench.formulations.sensing.model import ProcessSpec
+from mpcbench.formulations.tanks.defaults import TanksSettings
 
 SCENARIOS: dict[str, Scenario] = scenario_table(
     Scenario("fixed", 0, False, "fixed sensors: both levels measured exactly"),
@@ -24,7 +23,7 @@ TANKS = ("T1", "T2")
 
 
 def tank_dynamics(s: TanksSettings):
-    """``f_µ(h, q)`` of the module :mod:`formulations.tanks.defaults` (linear, coupled)."""
+    """``f_µ(h, q)`` of the module :mod:`mpcbench.formulations.tanks.defaults` (linear, coupled)."""
     demand = np.array([s.demand1, s.demand2])
 
     def f(h: ca.SX, q: ca.SX) -> ca.SX:

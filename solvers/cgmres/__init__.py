@@ -8,7 +8,7 @@ unknowns), :mod:`.initialise` (initialisation and re-solve), :mod:`.corrector`
 (Newton–GMRES at the measured state), :mod:`.options`, :mod:`.solver` (the backend).
 """
 
-from solvers.cgmres.options import CgmresOptions
-from solvers.cgmres.solver import CgmresSolver
+from mpcbench.solvers.cgmres.options import CgmresOptions
+from mpcbench.solvers.cgmres.solver import CgmresSolver
 
 __all__ = ["CgmresOptions", "CgmresSolver"]

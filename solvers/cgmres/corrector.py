@@ -17,10 +17,10 @@ import time
 from typing import Any
 
 import numpy as np
+from mpcbench.solvers.cgmres.continuation import Continuation
+from mpcbench.solvers.cgmres.options import CgmresOptions
 
 from mpcbench.transcription import Transcription
-from solvers.cgmres.continuation import Continuation
-from solvers.cgmres.options import CgmresOptions
 
 #: relative rounding level of the cost merit (a few hundred ulps of ``J``)
 ROUNDOFF = 1e-13

@@ -19,13 +19,13 @@ import time
 from typing import Any
 
 import numpy as np
+from mpcbench.solvers.cgmres.continuation import Continuation
+from mpcbench.solvers.cgmres.corrector import Corrector
+from mpcbench.solvers.cgmres.options import CgmresOptions
+from mpcbench.solvers.cgmres.problem import augmented_ocp
 
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
-from solvers.cgmres.continuation import Continuation
-from solvers.cgmres.corrector import Corrector
-from solvers.cgmres.options import CgmresOptions
-from solvers.cgmres.problem import augmented_ocp
 
 
 class Initialiser:
@@ -37,7 +37,7 @@ class Initialiser:
         self._ipopt: Any = None
 
     def ipopt_plan(self, x0: np.ndarray, p: np.ndarray, guess: Solution | None) -> np.ndarray:
-        from solvers.casadi_nlp import CasadiNlpSolver  # only needed to initialise
+        from mpcbench.solvers.casadi_nlp import CasadiNlpSolver  # only needed to initialise
 
         if self._ipopt is None:
             aug_nlp = Transcription(augmented_ocp(self.k.ocp, self.k.aug), self.nlp.integrator,

@@ -28,16 +28,16 @@ from dataclasses import dataclass
 from importlib import resources
 
 import casadi as ca
-
-from mpcbench.codegen import compile_source
-from solvers.cgmres.riccati import RiccatiFunctions
-from solvers.cgmres.update import (
+from mpcbench.solvers.cgmres.riccati import RiccatiFunctions
+from mpcbench.solvers.cgmres.update import (
     UPDATE_INPUTS,
     UPDATE_OUTPUTS,
     ProductContext,
     UpdateGraph,
     build_update_parts,
 )
+
+from mpcbench.codegen import compile_source
 
 
 def compile_update(graph: UpdateGraph, k: int, name: str, others: list[ca.Function],
@@ -66,7 +66,7 @@ def compile_update(graph: UpdateGraph, k: int, name: str, others: list[ca.Functi
 
 
 def _template() -> str:
-    return resources.files("solvers.cgmres").joinpath("fdgmres.c").read_text()
+    return resources.files("mpcbench.solvers.cgmres").joinpath("fdgmres.c").read_text()
 
 
 def _dense_pattern(shape: tuple[int, int]) -> str:

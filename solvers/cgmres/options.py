@@ -28,7 +28,7 @@ PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "con
 
 
 class CgmresOptions(BackendOptions):
-    """C/GMRES settings (see :mod:`solvers.cgmres.solver` for the method)."""
+    """C/GMRES settings (see :mod:`mpcbench.solvers.cgmres.solver` for the method)."""
 
     preset: Literal["assisted", "pure"] = "assisted"
     """``assisted``: the field defaults below, an Ipopt solve initialises the
@@ -57,16 +57,16 @@ class CgmresOptions(BackendOptions):
     sampling_time: Annotated[float | None, NoneWord] = Field(None, gt=0)
     """``Δt`` between calls (``none``: the OCP's ``Δτ``, which is the canal's sampling time)."""
     r_v: float = Field(1e-3, gt=0)
-    """Dummy-input penalty (:mod:`solvers.cgmres.problem`); it keeps F regular at an
+    """Dummy-input penalty (:mod:`mpcbench.solvers.cgmres.problem`); it keeps F regular at an
     active input bound. ``1e-4`` is closer to the common NLP but makes the dummy
     equations so stiff near an active gate bound that Newton needs many damped steps
     after each measurement."""
     gamma_x: float = Field(1e-2, ge=0)
-    """Weight of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    """Weight of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
     state_margin: float = Field(0.5, gt=0)
-    """Margin of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    """Margin of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
     barrier_delta: float = Field(1e-3, gt=0, lt=1)
-    """Relaxation threshold of the state barrier (:mod:`solvers.cgmres.problem`)."""
+    """Relaxation threshold of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
     alpha: float = Field(0.0, ge=0)
     """Growth rate of the horizon ``T(t) = T_f (1 - e^{-αt})`` (Ohtsuka's choice for
     starting from rest), ``t`` counted from the initialisation; 0 keeps it fixed."""
@@ -92,7 +92,7 @@ class CgmresOptions(BackendOptions):
     precondition: Annotated[Literal["riccati", "block", "none"],
                             BeforeValidator(_legacy_precondition)] = "riccati"
     """GMRES right preconditioner: ``riccati`` (the exact Newton-matrix inverse,
-    :mod:`solvers.cgmres.riccati`), ``block`` (stage-wise ``(u, v, μ)`` blocks of
+    :mod:`mpcbench.solvers.cgmres.riccati`), ``block`` (stage-wise ``(u, v, μ)`` blocks of
     ``∂²H/∂ū²``) or ``none``."""
     riccati_reg: float = Field(1e-10, ge=0)
     """``riccati_reg I`` added to each ``R̄`` of the Riccati preconditioner."""
@@ -146,8 +146,8 @@ class CgmresOptions(BackendOptions):
     """Corrector: apply the fraction-to-the-boundary rule to the bounded inputs too."""
     compiled: bool | None = None
     """Compile the update to C (cached; its GMRES loop is the C driver of
-    :mod:`solvers.cgmres.native` around CasADi-generated pieces) or run the unrolled
-    update graph of :mod:`solvers.cgmres.update` in CasADi's VM; ``none``: as the
+    :mod:`mpcbench.solvers.cgmres.native` around CasADi-generated pieces) or run the unrolled
+    update graph of :mod:`mpcbench.solvers.cgmres.update` in CasADi's VM; ``none``: as the
     transcription is."""
 
     @model_validator(mode="before")

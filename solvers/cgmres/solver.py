@@ -39,7 +39,7 @@ its fallback) and the next call re-initialises from the guess it is given.
 **Horizon.** Fixed (``alpha = 0``, default) or growing ``T(t) = T_f (1 - e^{-αt})``
 (Ohtsuka's choice for starting from rest), ``t`` counted from the initialisation.
 
-Options: :class:`solvers.cgmres.options.CgmresOptions`, a docstring per field.
+Options: :class:`mpcbench.solvers.cgmres.options.CgmresOptions`, a docstring per field.
 
 Extras per call: ``F_norm``, ``F_norm_before`` (corrector), ``Fu_norm``,
 ``gmres_residual``, ``update_time`` (mean time of one compiled update),
@@ -55,26 +55,26 @@ import time
 from typing import Any
 
 import numpy as np
+from mpcbench.solvers.cgmres.continuation import Continuation
+from mpcbench.solvers.cgmres.corrector import Corrector
+from mpcbench.solvers.cgmres.initialise import Initialiser
+from mpcbench.solvers.cgmres.options import CgmresOptions
 
 from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
-from solvers.cgmres.continuation import Continuation
-from solvers.cgmres.corrector import Corrector
-from solvers.cgmres.initialise import Initialiser
-from solvers.cgmres.options import CgmresOptions
 
 
 class CgmresSolver(Backend):
     """Continuation/GMRES NMPC on the common problem (single or multiple shooting).
 
-    Phases: the compiled kernel (:class:`~solvers.cgmres.continuation.Continuation`),
-    initialisation and re-solve (:class:`~solvers.cgmres.initialise.Initialiser`), the
-    corrector (:class:`~solvers.cgmres.corrector.Corrector`); this class runs a call.
+    Phases: the compiled kernel (:class:`~mpcbench.solvers.cgmres.continuation.Continuation`),
+    initialisation and re-solve (:class:`~mpcbench.solvers.cgmres.initialise.Initialiser`), the
+    corrector (:class:`~mpcbench.solvers.cgmres.corrector.Corrector`); this class runs a call.
     """
 
     family = "cgmres"
-    #: ``*-pure``: the ``pure`` preset (:class:`~solvers.cgmres.options.CgmresOptions`)
+    #: ``*-pure``: the ``pure`` preset (:class:`~mpcbench.solvers.cgmres.options.CgmresOptions`)
     variants = ("single", "multiple", "single-pure", "multiple-pure")
     description = "C/GMRES continuation (Ohtsuka 2004), whole update compiled to C"
     Options = CgmresOptions

@@ -32,10 +32,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-
-from solvers.cgmres.gmres import fdgmres
-from solvers.cgmres.residual import HorizonResidual
-from solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner
+from mpcbench.solvers.cgmres.gmres import fdgmres
+from mpcbench.solvers.cgmres.residual import HorizonResidual
+from mpcbench.solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner
 
 UPDATE_INPUTS = ["U", "X", "Lam", "x", "p", "Udot0", "dtau", "dtau_h", "h", "zeta", "Dt",
                  "xdot_on", "rho"]

@@ -3,8 +3,9 @@
 Names: ``convex-qp:clarabel``, ``convex-qp:osqp``. At each control step the
 stochastic NMPC (thesis (4.34)–(4.37)) is replaced by a convex QP in the step
 ``(Δx, Δu)`` from a linearisation trajectory ``(x̄, ū)`` (the shifted previous
-plan). The QP is modelled **once** in :class:`~solvers.convex_qp.model.ParametricQp` as a cvxpy
-problem with :class:`cvxpy.Parameter` s that satisfies DPP, so cvxpy canonicalises
+plan). The QP is modelled **once** in
+:class:`~mpcbench.solvers.convex_qp.model.ParametricQp` as a cvxpy problem with
+:class:`cvxpy.Parameter` s that satisfies DPP, so cvxpy canonicalises
 it on the first solve only; every later solve refills parameter values.
 
 The QP at a linearisation point
@@ -59,7 +60,7 @@ cost (with the barrier), ``extras["nlp_cost"]``/``extras["nlp_violation"]`` hold
 the cost and largest constraint violation (the plan's dynamics gaps are those of
 the linearised model), next to the QP's own ``qp_objective``.
 
-Options: :class:`solvers.convex_qp.options.ConvexQpOptions`, a docstring per field.
+Options: :class:`mpcbench.solvers.convex_qp.options.ConvexQpOptions`, a docstring per field.
 An OCP gets no tightening when neither its chance constraint nor the options
 ``mean_group``/``variance_group`` name its mean and variance state groups.
 
@@ -67,10 +68,10 @@ Modules: :mod:`.options`, :mod:`.tightening` (the chance constraint's back-off),
 :mod:`.model` (the parametric QP and its linearisation), :mod:`.solver` (the backend).
 """
 
-from solvers.convex_qp.model import hessian_blocks, psd_factor
-from solvers.convex_qp.options import ConvexQpOptions
-from solvers.convex_qp.solver import ConvexQpSolver, cvxpy_status
-from solvers.convex_qp.tightening import tightening_z
+from mpcbench.solvers.convex_qp.model import hessian_blocks, psd_factor
+from mpcbench.solvers.convex_qp.options import ConvexQpOptions
+from mpcbench.solvers.convex_qp.solver import ConvexQpSolver, cvxpy_status
+from mpcbench.solvers.convex_qp.tightening import tightening_z
 
 __all__ = ["ConvexQpOptions", "ConvexQpSolver", "cvxpy_status", "hessian_blocks",
            "psd_factor", "tightening_z"]

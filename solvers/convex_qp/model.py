@@ -4,7 +4,7 @@
 the horizon, compiled where the transcription is), models the QP in the step
 ``(ΔX, ΔU)`` with :class:`cvxpy.Parameter` s that satisfy DPP (so cvxpy canonicalises
 it once), refills the parameters at a linearisation point and solves it. The QP, its
-cost convexification and the tightening are described in :mod:`solvers.convex_qp`.
+cost convexification and the tightening are described in :mod:`mpcbench.solvers.convex_qp`.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from mpcbench.solvers.convex_qp.options import ConvexQpOptions
+from mpcbench.solvers.convex_qp.tightening import Tightening
 
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.convex_qp.options import ConvexQpOptions
-from solvers.convex_qp.tightening import Tightening
 
 try:  # cvxpy is an optional dependency (extra "qp")
     import cvxpy as cp

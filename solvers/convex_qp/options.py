@@ -13,7 +13,7 @@ TOL_OBJECTIVE = {"clarabel": 1e-8, "osqp": 1e-5}
 
 
 class ConvexQpOptions(TimeLimit, Tolerance):
-    """Convex-QP settings (see :mod:`solvers.convex_qp` for the QP and the tightening).
+    """Convex-QP settings (see :mod:`mpcbench.solvers.convex_qp` for the QP and the tightening).
 
     ``tol`` bounds the SCP step ``‖Δz‖_∞``; ``time_limit`` goes to the QP solver and is
     checked between the QPs of an SCP solve.
@@ -65,4 +65,4 @@ class ConvexQpOptions(TimeLimit, Tolerance):
     """Compile the linearisation functions to C (where the transcription is compiled)."""
     solver_options: dict[str, Any] | None = None
     """QP solver settings passed through ``cvxpy.Problem.solve``, over
-    :data:`solvers.convex_qp.solver.SOLVER_DEFAULTS`."""
+    :data:`mpcbench.solvers.convex_qp.solver.SOLVER_DEFAULTS`."""

@@ -1,7 +1,8 @@
-"""The convex-QP backend ``convex-qp:clarabel`` / ``convex-qp:osqp`` (:mod:`solvers.convex_qp`).
+"""The convex-QP backend ``convex-qp:clarabel`` / ``convex-qp:osqp``
+(:mod:`mpcbench.solvers.convex_qp`).
 
-Phases: the tightening (:class:`~solvers.convex_qp.tightening.Tightening`), the
-parametric QP and its linearisation (:class:`~solvers.convex_qp.model.ParametricQp`);
+Phases: the tightening (:class:`~mpcbench.solvers.convex_qp.tightening.Tightening`), the
+parametric QP and its linearisation (:class:`~mpcbench.solvers.convex_qp.model.ParametricQp`);
 this module holds the RTI/SCP iteration and mpcbench's re-evaluation of the plan.
 """
 
@@ -11,14 +12,14 @@ import time
 from typing import Any
 
 import numpy as np
+from mpcbench.solvers.convex_qp.model import ParametricQp, cp
+from mpcbench.solvers.convex_qp.options import TOL_OBJECTIVE, ConvexQpOptions
+from mpcbench.solvers.convex_qp.tightening import Tightening
 
 from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.errors import ConfigError
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
-from solvers.convex_qp.model import ParametricQp, cp
-from solvers.convex_qp.options import TOL_OBJECTIVE, ConvexQpOptions
-from solvers.convex_qp.tightening import Tightening
 
 #: cvxpy solver name per variant
 CVXPY_SOLVERS = {"clarabel": "CLARABEL", "osqp": "OSQP"}
@@ -51,7 +52,7 @@ def cvxpy_status(status: str | None) -> Status:
 class ConvexQpSolver(Backend):
     """Convex-relaxed QP per control step, modelled once in cvxpy (DPP), Clarabel or OSQP.
 
-    See :mod:`solvers.convex_qp` for the QP, the convexification, the chance
+    See :mod:`mpcbench.solvers.convex_qp` for the QP, the convexification, the chance
     constraint tightening and the options.
     """
 

@@ -2,10 +2,10 @@
 
 QP subproblems go to ``osqp``, ``clarabel``, ``piqp``, ``proxqp`` or ``daqp``
 through ``qpsolvers`` (OSQP and Clarabel also through a fixed-pattern
-fast path). See :mod:`solvers.sqp.solver` for the algorithm.
+fast path). See :mod:`mpcbench.solvers.sqp.solver` for the algorithm.
 """
 
-from solvers.sqp.options import SqpOptions
-from solvers.sqp.solver import SqpRtiSolver, SqpSolver
+from mpcbench.solvers.sqp.options import SqpOptions
+from mpcbench.solvers.sqp.solver import SqpRtiSolver, SqpSolver
 
 __all__ = ["SqpOptions", "SqpRtiSolver", "SqpSolver"]

@@ -3,10 +3,10 @@
 Near a solution the set of active bounds stops changing from one SQP iterate to
 the next (for the canal: gate flows at zero). With a guessed set ``A`` of
 *inputs* fixed at a bound (``d_i = d̄_i``) and no other inequality active, the
-QP of :mod:`solvers.sqp.qp` is equality constrained and stage-wise, and one
+QP of :mod:`mpcbench.solvers.sqp.qp` is equality constrained and stage-wise, and one
 backward Riccati sweep with the fixed inputs eliminated solves it. With stage
 blocks ``H_k`` of ``∇²L``, gradient blocks ``q_k`` and linearised dynamics
-``x_{k+1} = G_k z_k + c_k`` (as in :mod:`solvers.sqp.riccati`), from
+``x_{k+1} = G_k z_k + c_k`` (as in :mod:`mpcbench.solvers.sqp.riccati`), from
 ``P_N = H_N``, ``p_N = q_N``::
 
     M_k = H_k + G_kᵀ P_{k+1} G_k,    m_k = q_k + G_kᵀ (P_{k+1} c_k + p_{k+1}) + M_k,·A d̄_A
@@ -19,7 +19,7 @@ stationarity): ``λ_gap,k = −(P_{k+1} x_{k+1} + p_{k+1})``, ``λ_x0 = −(P_0 
 p_0)``, ``λ_w,A = −(H_k z_k + q_k)_A + G_k,Aᵀ λ_gap,k``, all others zero.
 
 An ``R̃`` that fails the Cholesky pivot test (pivots ``>= δ``, the test of
-:mod:`solvers.sqp.riccati`) is modified as there — eigenvalues clipped to ``δ``,
+:mod:`mpcbench.solvers.sqp.riccati`) is modified as there — eigenvalues clipped to ``δ``,
 the clipped directions decoupled from the states — but on the free inputs only,
 so the step is the solution of a QP convexified relative to the active set (the
 QP solver's QP carries a proximal term on the fixed inputs instead); where no
@@ -53,10 +53,10 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from mpcbench.solvers.sqp.riccati import _FLUSH, RiccatiConvexifier, modify_stage, pivot_test
 
 from mpcbench.codegen import compile_functions
 from mpcbench.fastcall import FastCall
-from solvers.sqp.riccati import _FLUSH, RiccatiConvexifier, modify_stage, pivot_test
 
 
 @dataclass

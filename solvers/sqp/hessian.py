@@ -24,7 +24,7 @@ fast path needs.
 The components are found from the pattern alone, so this works for any
 formulation; a formulation that couples stages just gets bigger blocks.
 
-Unlike the Riccati convexification (:mod:`solvers.sqp.riccati`, the default of
+Unlike the Riccati convexification (:mod:`mpcbench.solvers.sqp.riccati`, the default of
 full SQP) this modifies every indefinite block — for the canal every stage, at
 every iterate — so full SQP with it converges only linearly; it is the default
 of SQP-RTI, where its extra curvature damps the single undamped step.

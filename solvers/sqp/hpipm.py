@@ -13,7 +13,7 @@ factorisation of the whole KKT matrix. qpsolvers has no HPIPM; this backend goes
 through ``casadi.conic(..., "hpipm", ...)`` with the stage structure given
 explicitly (options ``N``, ``nx``, ``nu``, ``ng``).
 
-The SQP's QP (:mod:`solvers.sqp.qp`) is stage-wise already: variables
+The SQP's QP (:mod:`mpcbench.solvers.sqp.qp`) is stage-wise already: variables
 ``[x_0, u_0, ..., x_N]``, a block-diagonal Hessian (either convexification keeps
 the stage blocks), constraint rows ``x_0 − x̂_0``, then per stage the gap and the
 path inequalities. CasADi's HPIPM interface wants, per stage ``k``, the gap rows
@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from mpcbench.solvers.sqp.qp import QpData, QpResult, QpStatus, QpStructure, _failed
 
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.fastcall import FastCall
-from solvers.sqp.qp import QpData, QpResult, QpStatus, QpStructure, _failed
 
 #: HPIPM settings of the ``accurate`` preset (native names of CasADi's ``hpipm``
 #: option dict, plus ``tol`` for all four residual tolerances ``res_*_max``)

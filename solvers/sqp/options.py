@@ -24,7 +24,7 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     speed — full SQP: OSQP ``eps`` 1e-6 with polishing (accurate enough for the
     KKT tolerance 1e-6), Clarabel gap/feasibility 1e-7; SQP-RTI: OSQP ``eps``
     1e-4 without polishing, Clarabel 1e-6 (one inexact QP per sample). The
-    settings are in :data:`solvers.sqp.qp.QP_PRESETS`; ``qp`` overrides them."""
+    settings are in :data:`mpcbench.solvers.sqp.qp.QP_PRESETS`; ``qp`` overrides them."""
     acceptable_tol: float = Field(1e-4, gt=0)
     """At the iteration limit (or when a QP or the line search fails), a point
     with KKT residual ``<= acceptable_tol`` is returned as ``ACCEPTABLE``."""
@@ -37,11 +37,11 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     Gauss–Newton matrix), convexified the same way."""
     convexify: Literal["riccati", "clip", "mirror"] = "riccati"
     """``"riccati"`` (default of ``sqp``): the sparsity-preserving backward
-    Riccati convexification of :mod:`solvers.sqp.riccati` — the QP keeps the
+    Riccati convexification of :mod:`mpcbench.solvers.sqp.riccati` — the QP keeps the
     exact Hessian's solution wherever the reduced Hessian is positive definite,
     so SQP converges like Newton's method; ``"clip"`` (default of ``sqp-rti``)
     / ``"mirror"``: block-wise eigenvalue modification
-    (:mod:`solvers.sqp.hessian`)."""
+    (:mod:`mpcbench.solvers.sqp.hessian`)."""
     regularization: float = Field(1e-8, gt=0)
     """Eigenvalue floor ``δ`` of modified blocks (``clip``/``mirror``: of every
     block; ``riccati``: of the stage input blocks ``R̃``)."""
@@ -143,7 +143,7 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     active_set_step: bool = True
     """Full SQP with the ``riccati`` convexification: first try to solve each QP
     by one Riccati sweep with the inputs predicted at a bound fixed there
-    (:mod:`solvers.sqp.active_set`), accepted only if the result satisfies
+    (:mod:`mpcbench.solvers.sqp.active_set`), accepted only if the result satisfies
     the QP's KKT conditions and every reduced Hessian passes the same pivot
     test (``>= δ``) as the convexification; otherwise (and with ``False``)
     the QP goes to the QP solver. ``extras["active_set_steps"]`` counts them."""

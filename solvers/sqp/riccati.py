@@ -1,6 +1,6 @@
 """Sparsity-preserving convexification of the multiple-shooting QP (backward Riccati sweep).
 
-Block-wise eigenvalue clipping (:mod:`solvers.sqp.hessian`) changes the QP
+Block-wise eigenvalue clipping (:mod:`mpcbench.solvers.sqp.hessian`) changes the QP
 wherever a stage block is indefinite — for the canal that is *every* stage,
 because the variance-distance term ``½ q_v d(r, m)² v`` (4.35) couples robot
 position and variances bilinearly — so SQP loses its Newton-type convergence
@@ -37,7 +37,7 @@ its eigenvalues are clipped to ``δ`` — the only place the QP is modified. Dir
 of modified blocks are decoupled from the states (their rows of ``S̃`` are
 projected out) so that ``P_k`` stays bounded. Variables predicted at an active
 bound get a proximal curvature first (:meth:`RiccatiConvexifier.recover_bounds`).
-The floor ``δ`` is chosen by the caller; :class:`~solvers.sqp.solver.SqpSolver` lets it
+The floor ``δ`` is chosen by the caller; :class:`~mpcbench.solvers.sqp.solver.SqpSolver` lets it
 vanish with the KKT residual, so the flat quartic robot-effort direction keeps
 its exact (tiny) curvature near convergence.
 """

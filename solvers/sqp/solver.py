@@ -7,10 +7,10 @@ set to ``x̂_0``) and the shifted multipliers, repeat:
    (:mod:`mpcbench.kkt`) is ``<= tol``;
 2. *QP build*: ``P`` = exact Lagrangian Hessian (or objective Hessian for
    Gauss–Newton) made positive semidefinite by the sparsity-preserving Riccati
-   convexification (:mod:`solvers.sqp.riccati`, exact where the reduced Hessian is
+   convexification (:mod:`mpcbench.solvers.sqp.riccati`, exact where the reduced Hessian is
    positive definite; the equality multipliers are mapped back after the QP) or
-   block by block (:mod:`solvers.sqp.hessian`);
-3. *QP solve* (:mod:`solvers.sqp.qp`) for the step ``d`` and multipliers ``λ_QP``;
+   block by block (:mod:`mpcbench.solvers.sqp.hessian`);
+3. *QP solve* (:mod:`mpcbench.solvers.sqp.qp`) for the step ``d`` and multipliers ``λ_QP``;
 4. *globalise*: backtracking line search on the ℓ1 merit function
    ``φ(w) = f(w) + ν ‖c(w)‖₁`` (``c`` the constraint violations, ``ν`` kept at
    ``(1 + margin) ‖λ_QP‖_∞``) with the Armijo condition
@@ -45,16 +45,16 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from mpcbench.solvers.sqp.evaluator import Linearization, NlpEvaluator
+from mpcbench.solvers.sqp.merit import MeritLineSearch
+from mpcbench.solvers.sqp.options import SqpOptions
+from mpcbench.solvers.sqp.qp import QpStatus
+from mpcbench.solvers.sqp.step import QpStep, qp_solvers_available
 
 from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.kkt import KktResidual, kkt_from_arrays
 from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
-from solvers.sqp.evaluator import Linearization, NlpEvaluator
-from solvers.sqp.merit import MeritLineSearch
-from solvers.sqp.options import SqpOptions
-from solvers.sqp.qp import QpStatus
-from solvers.sqp.step import QpStep, qp_solvers_available
 
 QP_STATUS = {
     QpStatus.MAX_ITER: Status.NUMERICAL_ERROR,
@@ -68,8 +68,8 @@ TIMERS = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")
 class SqpSolver(Backend):
     """Full SQP with QP subproblems solved by a ``qpsolvers`` solver (see module doc).
 
-    Phases: the QP step (:class:`~solvers.sqp.step.QpStep`), the merit line search
-    (:class:`~solvers.sqp.merit.MeritLineSearch`); this class holds the iteration and
+    Phases: the QP step (:class:`~mpcbench.solvers.sqp.step.QpStep`), the merit line search
+    (:class:`~mpcbench.solvers.sqp.merit.MeritLineSearch`); this class holds the iteration and
     the warm start between solves.
     """
 
@@ -77,7 +77,7 @@ class SqpSolver(Backend):
     #: ``highs`` is not offered: HiGHS' QP solver (through qpsolvers 4.13, HiGHS
     #: 1.16) returns no solution already on the first convexified QP of the canal
     #: (an empty failure status, with either convexification)
-    #: ``hpipm`` goes through CasADi's ``conic`` interface (:mod:`solvers.sqp.hpipm`),
+    #: ``hpipm`` goes through CasADi's ``conic`` interface (:mod:`mpcbench.solvers.sqp.hpipm`),
     #: the others through qpsolvers
     variants = ("osqp", "clarabel", "piqp", "proxqp", "daqp", "hpipm")
     description = ("SQP (convexified exact Hessian, l1-merit line search) with qpsolvers "

@@ -4,11 +4,11 @@ At an iterate ``w`` with multipliers ``(λ_g, λ_w)``, :class:`QpStep` builds th
 ``min ½ dᵀPd + qᵀd`` s.t. the linearised constraints and bounds, where ``P`` is the
 exact Lagrangian Hessian (or the objective's, for Gauss–Newton) made positive
 semidefinite by the sparsity-preserving Riccati convexification
-(:mod:`solvers.sqp.riccati`; exact where the reduced Hessian is positive definite,
+(:mod:`mpcbench.solvers.sqp.riccati`; exact where the reduced Hessian is positive definite,
 the equality multipliers mapped back after the QP) or block by block
-(:mod:`solvers.sqp.hessian`), and solves it: first by one Riccati sweep on the
-guessed active set (:mod:`solvers.sqp.active_set`, full SQP), otherwise by the QP
-solver of the variant (:mod:`solvers.sqp.qp`, :mod:`solvers.sqp.hpipm`), with an
+(:mod:`mpcbench.solvers.sqp.hessian`), and solves it: first by one Riccati sweep on the
+guessed active set (:mod:`mpcbench.solvers.sqp.active_set`, full SQP), otherwise by the QP
+solver of the variant (:mod:`mpcbench.solvers.sqp.qp`, :mod:`mpcbench.solvers.sqp.hpipm`), with an
 optional second QP solver behind it.
 """
 
@@ -19,16 +19,12 @@ import time
 from typing import Any
 
 import numpy as np
-
-from mpcbench.errors import ConfigError
-from mpcbench.kkt import KktResidual
-from mpcbench.transcription import Transcription
-from solvers.sqp.active_set import RiccatiActiveSet
-from solvers.sqp.evaluator import Linearization, NlpEvaluator
-from solvers.sqp.hessian import BlockConvexifier
-from solvers.sqp.hpipm import HpipmBackend, hpipm_available
-from solvers.sqp.options import SqpOptions
-from solvers.sqp.qp import (
+from mpcbench.solvers.sqp.active_set import RiccatiActiveSet
+from mpcbench.solvers.sqp.evaluator import Linearization, NlpEvaluator
+from mpcbench.solvers.sqp.hessian import BlockConvexifier
+from mpcbench.solvers.sqp.hpipm import HpipmBackend, hpipm_available
+from mpcbench.solvers.sqp.options import SqpOptions
+from mpcbench.solvers.sqp.qp import (
     ClarabelFastBackend,
     FallbackQpBackend,
     OsqpFastBackend,
@@ -39,7 +35,11 @@ from solvers.sqp.qp import (
     QpStructure,
     preset_settings,
 )
-from solvers.sqp.riccati import RiccatiConvexifier, StructureError
+from mpcbench.solvers.sqp.riccati import RiccatiConvexifier, StructureError
+
+from mpcbench.errors import ConfigError
+from mpcbench.kkt import KktResidual
+from mpcbench.transcription import Transcription
 
 
 def qp_solvers_available() -> list[str]:
@@ -189,7 +189,7 @@ class QpStep:
                         kkt: KktResidual) -> QpResult | None:
         """The QP's solution by a Riccati sweep on the guessed active set, if it passes.
 
-        See :mod:`solvers.sqp.active_set`; ``None`` sends the QP to the QP solver.
+        See :mod:`mpcbench.solvers.sqp.active_set`; ``None`` sends the QP to the QP solver.
         The KKT test of the QP runs at ``min(1e-9, 1e-3 · KKT residual)``, so the
         step is exact relative to the accuracy the SQP still needs.
         """
