@@ -13,10 +13,10 @@ Four parts (``--part timing``, ``--part closed-loop``, ``--part phases``,
   common-NLP cost and its own relaxed objective;
 * **phases** — what one RTI QP of ``convex-qp:clarabel`` costs, piece by piece, on
   the path through ``Problem.solve(warm_start=True)`` and on the canonical-data
-  path (:class:`solvers.convex_qp.direct.DirectClarabel`), at the same
+  path (:class:`mpcbench.solvers.convex_qp.direct.DirectClarabel`), at the same
   linearisation point, the two alternating (A B A B) in one process;
 * **memory** — set-up of ``convex-qp:clarabel`` on generated chain networks
-  (``formulations.canal.network.chain_network``, ``--pools``): variables,
+  (``mpcbench.formulations.canal.network.chain_network``, ``--pools``): variables,
   parameter entries, the size of the dense variables × parameters array cvxpy's
   quadratic-term extraction allocates, set-up time and peak resident memory
   (one child process per size; run it under ``ulimit -v`` to see where it stops).
@@ -162,8 +162,9 @@ def memory_row(pools: int) -> dict:
     """Set-up of ``convex-qp:clarabel`` on a chain of ``pools`` pools (this process)."""
     import resource
 
-    from formulations.canal import CanalFormulation
-    from formulations.canal.network import Network, chain_network
+    from mpcbench.formulations.canal import CanalFormulation
+    from mpcbench.formulations.canal.network import Network, chain_network
+
     from mpcbench.errors import SolverUnavailableError
 
     problem = CanalFormulation(Network.from_dict(chain_network(pools, 1))).build("1S")

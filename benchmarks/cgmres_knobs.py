@@ -70,9 +70,14 @@ KNOBS: dict[str, tuple[str, dict[str, Any], dict[str, Any], str]] = {
     "pure dummy": ("cgmres:single-pure", {"saturation": "dummy", "merit": "residual",
                                           "boundary_rule": "scale"}, {},
                    "dummy inputs as unknowns (needs the ‖F‖ merit)"),
+    "pure difference": ("cgmres:single-pure", {"products": "difference"}, {},
+                        "forward-difference GMRES products"),
+    "pure 150": ("cgmres:single-pure", {"newton_iter": 150}, {}, "at most 150 updates"),
     "pure 20": ("cgmres:single-pure", {"newton_iter": 20}, {}, "at most 20 updates"),
-    "pure h=1e-8": ("cgmres:single-pure", {"h": 1e-8}, {}, "finite-difference step"),
-    "pure h=1e-4": ("cgmres:single-pure", {"h": 1e-4}, {}, "finite-difference step"),
+    "pure h=1e-8": ("cgmres:single-pure", {"products": "difference", "h": 1e-8}, {},
+                    "finite-difference step"),
+    "pure h=1e-4": ("cgmres:single-pure", {"products": "difference", "h": 1e-4}, {},
+                    "finite-difference step"),
     "pure α=0.1": ("cgmres:single-pure", {"alpha": 0.1}, {}, "growing horizon"),
     "pure multiple": ("cgmres:multiple-pure", {}, {}, "multiple shooting"),
     "assisted": ("cgmres:single", {}, {}, "the default: Ipopt re-solves above reinit_tol"),
@@ -88,7 +93,7 @@ def measure(label: str, network: str, scenario: str, steps: int, seed: int) -> d
     solver.setup(nlp, opts)
     n = int(round(steps / problem.ocp.dt))
     trace = run_closed_loop(problem, solver, nlp, seed=seed, steps=n)
-    points = np.asarray(problem.info["pool_positions"], dtype=float)
+    points = np.asarray(problem.info["map"]["points"], dtype=float)
     robots = [c for c in trace.columns if c.startswith("state_robot")]
     out = {"label": label, "cost": float(trace["stage_cost"].sum()),
            "assisted": assisted_metrics(trace)["assisted_steps"],

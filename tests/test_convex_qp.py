@@ -16,13 +16,13 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 import pytest
+from mpcbench.solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 
 VARIANTS = ConvexQpSolver.available_variants()
 N = 10
@@ -316,8 +316,8 @@ def test_short_closed_loop(variant, problem, nlp):
 
 # ------------------------------------------------ limits from the formulation
 def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
-    from formulations.canal import CanalFormulation
-    from formulations.canal.network import Network, chain_network
+    from mpcbench.formulations.canal import CanalFormulation
+    from mpcbench.formulations.canal.network import Network, chain_network
 
     data = chain_network(4, 1)
     for i, pool in enumerate(data["pools"]):
@@ -335,11 +335,14 @@ def test_tightening_limits_come_from_the_ocps_chance_constraint(problem):
     assert solver.tightening.z == pytest.approx(tightening_z(0.9, 4, "bonferroni"))
 
 
-def test_level_groups_without_a_chance_constraint_need_the_options(problem):
+def test_an_ocp_without_a_chance_constraint_is_tightened_only_on_named_groups(problem):
     bare = replace(problem.ocp, chance_constraint=None, name="canal_without_cc")
+    assert make("clarabel", Transcription(bare), mode="rti").tightening.n_pools == 0
+    groups = {"mean_group": "level_mean", "variance_group": "level_variance"}
     with pytest.raises(ConfigError, match="states no chance constraint.*'x_max' and 'theta'"):
-        make("clarabel", Transcription(bare), mode="rti")
-    solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8)
+        make("clarabel", Transcription(bare), mode="rti", **groups)
+    solver = make("clarabel", Transcription(bare), mode="rti", x_max=11.0, theta=0.8,
+                  **groups)
     assert solver.tightening.x_max.shape == (len(problem.ocp.state_groups["level_mean"]),)
 
 

@@ -1,8 +1,8 @@
 """The compiled SQP preparation and Riccati convexification against the NumPy path.
 
 Truth: CasADi's separately compiled ``f, g, ∇f, J_g, ∇²L`` functions, the block
-convexifier with LAPACK's ``eigh`` (:mod:`solvers.sqp.hessian`), the NumPy Riccati
-sweep (:mod:`solvers.sqp.riccati`) and the QP backends' own NumPy gathers of the
+convexifier with LAPACK's ``eigh`` (:mod:`mpcbench.solvers.sqp.hessian`), the NumPy Riccati
+sweep (:mod:`mpcbench.solvers.sqp.riccati`) and the QP backends' own NumPy gathers of the
 QP data into their patterns.
 """
 
@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpcbench.solvers.sqp.compiled import compiled_preparation, compiled_riccati
+from mpcbench.solvers.sqp.evaluator import NlpEvaluator
+from mpcbench.solvers.sqp.hessian import BlockConvexifier
+from mpcbench.solvers.sqp.riccati import RiccatiConvexifier
 
 from mpcbench import registry
 from mpcbench.transcription import Transcription
-from solvers.sqp.compiled import compiled_preparation, compiled_riccati
-from solvers.sqp.evaluator import NlpEvaluator
-from solvers.sqp.hessian import BlockConvexifier
-from solvers.sqp.riccati import RiccatiConvexifier
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 

@@ -1,4 +1,4 @@
-"""The solar field as a :class:`~formulations.sensing.model.ProcessSpec` (see :mod:`.defaults`).
+"""The solar field as a :class:`~mpcbench.toolkit.ProcessSpec` (see :mod:`.defaults`).
 
 Scenarios: ``fixed`` (no drone; every cell measured exactly, the perfect-information
 baseline), ``1drone`` and ``2drones`` (mobile sensors in the plane, accuracy (3.3)).
@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+from mpcbench.formulations.field.defaults import FieldSettings
+from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
+from mpcbench.formulations.sensing.model import ProcessSpec
 from scipy.optimize import brentq
 
-from formulations.field.defaults import FieldSettings
-from formulations.sensing.formulation import Scenario, scenario_table
-from formulations.sensing.model import ProcessSpec
 from mpcbench.errors import FormulationError
 
 SCENARIOS: dict[str, Scenario] = scenario_table(
@@ -97,9 +97,9 @@ def field_spec(s: FieldSettings, scenario: str) -> ProcessSpec:
         tracking=tracking.reshape(-1), initial=reference.copy(),
         disturbance_variance=np.full(n, s.disturbance_variance),
         dynamics=field_dynamics(s),
-        flows=tuple(f"row{r + 1}" for r in range(s.rows)),
-        flow_lb=np.full(s.rows, s.flow_min), flow_ub=np.full(s.rows, s.flow_max),
-        flow_nominal=flows, flow_group="fluid_flow",
+        inputs=tuple(f"flow_row{r + 1}" for r in range(s.rows)),
+        input_lb=np.full(s.rows, s.flow_min), input_ub=np.full(s.rows, s.flow_max),
+        input_nominal=flows, input_group="fluid_flow",
         robot_lo=lo, robot_hi=hi, robot_starts=starts,
         variance_grouping="gain",  # (B_σ² ssgn) P: this family's traces as they were
     )

@@ -4,12 +4,12 @@
 the horizon, compiled where the transcription is), models the QP in the step
 ``(ΔX, ΔU)`` with :class:`cvxpy.Parameter` s that satisfy DPP (so cvxpy canonicalises
 it once), refills the parameters at a linearisation point and solves it. The QP, its
-cost convexification and the tightening are described in :mod:`solvers.convex_qp`.
+cost convexification and the tightening are described in :mod:`mpcbench.solvers.convex_qp`.
 
 **Per step with Clarabel**: cvxpy's canonical program is taken once from
 ``Problem.get_problem_data``; a step keeps the parameter values in a dict by
 parameter id (no ``Parameter.value`` validation) and hands them to
-:class:`~solvers.convex_qp.direct.DirectClarabel`, which maps them to Clarabel's
+:class:`~mpcbench.solvers.convex_qp.direct.DirectClarabel`, which maps them to Clarabel's
 data through the program's own parameter-to-data map and updates one Clarabel
 solver in place — no ``Problem.solve``. With OSQP the QP goes
 through ``Problem.solve(warm_start=True)`` (cvxpy keeps OSQP's workspace and
@@ -24,14 +24,14 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from mpcbench.solvers.convex_qp.direct import DirectClarabel
+from mpcbench.solvers.convex_qp.options import ConvexQpOptions
+from mpcbench.solvers.convex_qp.tightening import Tightening
 
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.transcription import Transcription
-from solvers.convex_qp.direct import DirectClarabel
-from solvers.convex_qp.options import ConvexQpOptions
-from solvers.convex_qp.tightening import Tightening
 
 try:  # cvxpy is an optional dependency (extra "qp")
     import cvxpy as cp
@@ -106,7 +106,8 @@ class ParametricQp:
             pass
 
     def _direct_solve(self) -> str:
-        """One QP through :class:`~solvers.convex_qp.direct.DirectClarabel`; cvxpy's status."""
+        """One QP through :class:`~mpcbench.solvers.convex_qp.direct.DirectClarabel`; cvxpy's
+        status."""
         missing = [p for p in self.problem.parameters() if p.id not in self._vals]
         if missing:
             raise ValueError(f"parameter {missing[0].name()} has no value")

@@ -10,7 +10,7 @@ kernel ``prep_kernel.c`` appended) evaluates at ``(w, p, λ_g)``:
   per stage, ``σ φ(x_N)`` at the end — the objective (4.34) and the constraints
   of :mod:`mpcbench.transcription`), projected on the pattern of ``hess_lag``;
 * for ``convexify = "clip"/"mirror"`` the positive-definite QP Hessian of
-  :class:`~solvers.sqp.hessian.BlockConvexifier` (the same blocks, the same
+  :class:`~mpcbench.solvers.sqp.hessian.BlockConvexifier` (the same blocks, the same
   Cholesky test of ``B − δI``, the eigenvalues of a failing block clipped or
   mirrored). Only the eigenpairs below ``δ`` are computed — Householder
   tridiagonalisation, its eigenvalues by implicit QL, their eigenvectors by
@@ -34,11 +34,11 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from mpcbench.solvers.sqp.hessian import BlockConvexifier
+from mpcbench.solvers.sqp.riccati import RiccatiConvexifier
 
 from mpcbench.codegen import compile_source
 from mpcbench.transcription import Transcription
-from solvers.sqp.hessian import BlockConvexifier
-from solvers.sqp.riccati import RiccatiConvexifier
 
 _KERNEL = Path(__file__).with_name("prep_kernel.c")
 _LINALG = Path(__file__).with_name("linalg_kernel.c")
@@ -130,7 +130,7 @@ class CompiledPreparation:
         if conv is not None:
             self._convexifier(conv)
         self.w_in = self.args[0]
-        # the QP's constraint and bound vectors (solvers.sqp.qp.QpData)
+        # the QP's constraint and bound vectors (mpcbench.solvers.sqp.qp.QpData)
         self.lg, self.ug = np.zeros(nlp.ng), np.zeros(nlp.ng)
         self.lb, self.ub = np.zeros(nlp.n_w), np.zeros(nlp.n_w)
         self.gather(self.g, self.lg, base=nlp.lbg, alpha=-1.0)
@@ -261,8 +261,8 @@ class _Riccati(ctypes.Structure):
 
 
 class CompiledRiccati:
-    """:meth:`RiccatiConvexifier.transform <solvers.sqp.riccati.RiccatiConvexifier.transform>`
-    as one C call (``riccati_kernel.c``; the same sweep, the eigenpairs below ``δ`` of a
+    """:meth:`~mpcbench.solvers.sqp.riccati.RiccatiConvexifier.transform` as one C call
+    (``riccati_kernel.c``; the same sweep, the eigenpairs below ``δ`` of a
     failing ``R̃`` by the routines of the compiled preparation).
 
     ``rc`` is the convexifier whose index maps and cost-to-go array (``rc.P``) it uses.

@@ -27,7 +27,7 @@ def csc_pattern(sps: ca.Sparsity) -> tuple[np.ndarray, np.ndarray, tuple[int, in
 class Linearization:
     """The NLP at one point: values, gradient and Jacobian (nonzeros, fixed pattern).
 
-    From the compiled preparation (:mod:`solvers.sqp.compiled`) also the Hessian
+    From the compiled preparation (:mod:`mpcbench.solvers.sqp.compiled`) also the Hessian
     nonzeros and, with block convexification, the QP Hessian ``Px``; both are views
     of buffers that the next preparation overwrites.
     """
