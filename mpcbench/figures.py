@@ -61,6 +61,7 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     if robot_cols:
         for c in robot_cols:
             ax["robots"].plot(t, tr[c], label=schema.label(c))
+        draw_measurement_points(ax["robots"], meta, colors)
         ax["robots"].legend(loc="upper right", fontsize=7, ncol=4)
     else:
         ax["robots"].text(0.5, 0.5, "no robot", ha="center", va="center",
@@ -101,7 +102,8 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     if fails.any():
         ax["timing"].plot(t[fails], 1e3 * tr[schema.SOLVE_TIME][fails], "rx", ms=4,
                           label="failed (fallback)")
-        ax["timing"].legend(loc="upper right", fontsize=7)
+    draw_sampling_time(ax["timing"], meta)
+    ax["timing"].legend(loc="upper right", fontsize=7)
     ax["timing"].set_ylabel("solve time [ms]")
     ax["timing"].yaxis.set_major_locator(mticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
     ax["timing"].yaxis.set_major_formatter(mticker.FormatStrFormatter("%g"))
@@ -114,6 +116,29 @@ def single_run_figure(store: ResultsStore, run_id: str, out_dir: Path) -> Path:
     fig.suptitle(f"{cfg['formulation']} {cfg['formulation_options'].get('network', '')} "
                  f"{cfg['scenario']} — {cfg['solver_label']}, seed {cfg['seed']}")
     return _save(fig, out_dir / _file_name("run", cfg))
+
+
+def draw_measurement_points(ax, meta: dict, colors) -> None:
+    """On a panel of 1-D robot positions: each output's measurement point (the map of
+    ``Problem.info``) as a dotted line in that output's colour, so that a visit shows as
+    the robot's path crossing it. Robots moving in a plane get the map figure instead."""
+    info = meta.get("problem") or {}
+    points = np.asarray((info.get("map") or {}).get("points") or [], dtype=float)
+    if info.get("dimension") != 1 or points.ndim != 2 or points.shape[1] != 1:
+        return
+    for i, (name, point) in enumerate(zip(meta["output_names"], points[:, 0], strict=False)):
+        ax.axhline(point, color=colors[i % len(colors)], ls=":", lw=0.7,
+                   label="measurement points" if i == 0 else None)
+        ax.annotate(name, (1.0, point), xycoords=("axes fraction", "data"), fontsize=6,
+                    xytext=(2, 0), textcoords="offset points", va="center")
+
+
+def draw_sampling_time(ax, meta: dict) -> None:
+    """The sampling time on a solve-time panel [ms]: a solve above it misses real time."""
+    dt = meta.get("sampling_time")
+    if dt:
+        ax.axhline(1e3 * float(dt), color="grey", ls="--", lw=0.7,
+                   label=f"sampling time ({float(dt):g} s)")
 
 
 def _input_columns(meta: dict, tr) -> tuple[list[str], list[str], str]:
