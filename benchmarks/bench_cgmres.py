@@ -39,12 +39,12 @@ import argparse
 import time
 
 import numpy as np
-from mpcbench.solvers.cgmres import CgmresSolver
 
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import assisted_metrics
+from mpcbench.solvers.cgmres import CgmresSolver
 from mpcbench.transcription import Transcription
 
 

@@ -162,10 +162,9 @@ def memory_row(pools: int) -> dict:
     """Set-up of ``convex-qp:clarabel`` on a chain of ``pools`` pools (this process)."""
     import resource
 
+    from mpcbench.errors import SolverUnavailableError
     from mpcbench.formulations.canal import CanalFormulation
     from mpcbench.formulations.canal.network import Network, chain_network
-
-    from mpcbench.errors import SolverUnavailableError
 
     problem = CanalFormulation(Network.from_dict(chain_network(pools, 1))).build("1S")
     nlp = Transcription(problem.ocp)

@@ -22,12 +22,12 @@ import argparse
 import time
 
 import numpy as np
-from mpcbench.formulations.canal import CanalFormulation
-from mpcbench.formulations.canal.network import Network, chain_network
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import MpcbenchError
+from mpcbench.formulations.canal import CanalFormulation
+from mpcbench.formulations.canal.network import Network, chain_network
 from mpcbench.transcription import Transcription
 
 #: every backend, with the options the studies use for it

@@ -37,12 +37,12 @@ import time
 
 import numpy as np
 import pandas as pd
-from mpcbench.solvers.sqp import SqpSolver
 
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import run_metrics
+from mpcbench.solvers.sqp import SqpSolver
 from mpcbench.transcription import Transcription
 
 SPLIT = ("t_linearize", "t_qp_build", "t_qp_solve", "t_globalize")

@@ -17,8 +17,8 @@ import argparse
 from pathlib import Path
 
 import pandas as pd
-from mpcbench.formulations.canal import TABLE_SCENARIOS, CanalFormulation
 
+from mpcbench.formulations.canal import TABLE_SCENARIOS, CanalFormulation
 from mpcbench.markdown import markdown_table
 from mpcbench.metrics import pools_visited
 from mpcbench.results import ResultsStore

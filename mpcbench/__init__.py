@@ -19,6 +19,9 @@ See the README section "Adding a plugin" for complete, tested examples.
 
 from __future__ import annotations
 
+import importlib.abc
+import importlib.util
+import sys
 from pathlib import Path as _Path
 
 from mpcbench.backend import Backend, Capabilities, SolveClock
@@ -43,17 +46,32 @@ from mpcbench.solution import Solution, Solver, Status
 from mpcbench.transcription import Transcription
 
 
+class _SourceFolders(importlib.abc.MetaPathFinder):
+    """Finds ``mpcbench.formulations`` and ``mpcbench.solvers`` in the top-level folders
+    of a source checkout (the repository on ``PYTHONPATH``, nothing installed), as an
+    install does through pyproject's ``package-dir`` mapping. Only these two names: the
+    rest of the repository is not made importable under the package."""
+
+    def __init__(self, folders: dict[str, _Path]):
+        self.folders = folders
+
+    def find_spec(self, fullname: str, path: object = None, target: object = None):
+        folder = self.folders.get(fullname)
+        if folder is None:
+            return None
+        return importlib.util.spec_from_file_location(
+            fullname, folder / "__init__.py", submodule_search_locations=[str(folder)])
+
+
 def _resolve_source_folders() -> None:
-    """Let a source checkout (the repository on ``PYTHONPATH``, nothing installed) import
-    ``mpcbench.formulations`` and ``mpcbench.solvers`` from the top-level folders
-    ``formulations/`` and ``solvers/``, as an install does through pyproject's
-    ``package-dir`` mapping."""
+    """Install :class:`_SourceFolders` when the folders lie beside this package (a source
+    checkout), ahead of any installed copy; an installed wheel has them inside."""
     here = _Path(__file__).resolve().parent
-    root = here.parent
-    if (here / "formulations").is_dir():  # an installed wheel: the folders are inside
+    if (here / "formulations").is_dir():
         return
-    if all((root / name / "__init__.py").is_file() for name in ("formulations", "solvers")):
-        __path__.append(str(root))  # noqa: F821 (the package's own search path)
+    folders = {f"mpcbench.{name}": here.parent / name for name in ("formulations", "solvers")}
+    if all((folder / "__init__.py").is_file() for folder in folders.values()):
+        sys.meta_path.insert(0, _SourceFolders(folders))
 
 
 _resolve_source_folders()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
 
+from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.registry import PLUGINS_ENV
 from mpcbench.transcription import Transcription
 

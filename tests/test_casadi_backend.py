@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench import registry
 from mpcbench.errors import ConfigError, SolverUnavailableError, UnknownPluginError
 from mpcbench.solution import Status
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 
 def _x0(problem):

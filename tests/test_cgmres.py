@@ -12,18 +12,18 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
-from mpcbench.solvers.cgmres import CgmresSolver
-from mpcbench.solvers.cgmres.gmres import fdgmres
-from mpcbench.solvers.cgmres.problem import augmented_ocp, margin_barrier, margin_barrier_np
-from mpcbench.solvers.cgmres.residual import HorizonResidual, stage_functions
-from mpcbench.solvers.cgmres.riccati import RiccatiPreconditioner, riccati_functions
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
 from mpcbench.metrics import pools_visited
 from mpcbench.solution import Status
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
+from mpcbench.solvers.cgmres import CgmresSolver
+from mpcbench.solvers.cgmres.gmres import fdgmres
+from mpcbench.solvers.cgmres.problem import augmented_ocp, margin_barrier, margin_barrier_np
+from mpcbench.solvers.cgmres.residual import HorizonResidual, stage_functions
+from mpcbench.solvers.cgmres.riccati import RiccatiPreconditioner, riccati_functions
 from mpcbench.transcription import Transcription
 
 N_TEST = 10

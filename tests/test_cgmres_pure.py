@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.solvers.cgmres import CgmresSolver
-from mpcbench.solvers.cgmres.problem import augmented_ocp
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
 from mpcbench.metrics import assisted_metrics, pools_visited
+from mpcbench.solvers.cgmres import CgmresSolver
+from mpcbench.solvers.cgmres.problem import augmented_ocp
 from mpcbench.transcription import Transcription
 
 

@@ -13,12 +13,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
-from mpcbench.formulations.canal.network import Network, chain_network
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError
+from mpcbench.formulations.canal import CanalFormulation
+from mpcbench.formulations.canal.network import Network, chain_network
 from mpcbench.transcription import Transcription
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import pools_visited, run_metrics
 from mpcbench.solution import Solution, Status
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 
 @pytest.fixture(scope="module")

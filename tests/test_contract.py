@@ -210,9 +210,8 @@ def test_adding_a_backend_is_one_class_and_its_registration():
 @pytest.mark.parametrize("policy", ["fail", "skip"])
 def test_a_study_refuses_an_impossible_pairing_before_any_set_up(tmp_path, capsys, monkeypatch,
                                                                  policy):
-    from mpcbench.solvers.cgmres import CgmresSolver
-
     from mpcbench.cli import main
+    from mpcbench.solvers.cgmres import CgmresSolver
 
     calls: list[str] = []
     monkeypatch.setattr(CgmresSolver, "prepare", lambda self, *a: calls.append(self.name))

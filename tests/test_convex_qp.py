@@ -16,12 +16,12 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 import pytest
-from mpcbench.solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.solution import Status
+from mpcbench.solvers.convex_qp import ConvexQpSolver, hessian_blocks, psd_factor, tightening_z
 from mpcbench.transcription import Transcription
 
 VARIANTS = ConvexQpSolver.available_variants()

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 from backend_cases import set_up, suite_params
-from mpcbench.formulations.field import FieldFormulation
-from mpcbench.formulations.field.defaults import DEFAULTS
-from mpcbench.formulations.field.model import irradiance, nominal_flows, row_profile
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import FormulationError, UnknownPluginError
+from mpcbench.formulations.field import FieldFormulation
+from mpcbench.formulations.field.defaults import DEFAULTS
+from mpcbench.formulations.field.model import irradiance, nominal_flows, row_profile
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
 

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mpcbench.formulations.sensing import Scenario, SensingEstimator, SensingPlant, SensingSettings
 
 from mpcbench import registry
 from mpcbench.errors import ConfigError, FormulationError
+from mpcbench.formulations.sensing import Scenario, SensingEstimator, SensingPlant, SensingSettings
 
 ROOT = Path(__file__).resolve().parents[1] / "formulations"
 FAMILIES = ("canal", "tanks", "field")

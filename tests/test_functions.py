@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.formulations.sensing import functions as fn
 

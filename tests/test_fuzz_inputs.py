@@ -6,10 +6,10 @@ import copy
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from mpcbench.formulations.canal.network import Network
 
 from mpcbench.cli import main
 from mpcbench.errors import ConfigError
+from mpcbench.formulations.canal.network import Network
 from mpcbench.study import parse_study
 
 VALID_STUDY = {

@@ -233,6 +233,9 @@ STUDIES: dict[str, Case] = {
     "network area negative": _c(network_study(NET.replace("position = [0.0, 0.0]",
                                                           "position = [0.0, 0.0]\n"
                                                           "area = -2.0")), "area"),
+    "network area subnormal": _c(network_study(NET.replace("position = [0.0, 0.0]",
+                                                           "position = [0.0, 0.0]\n"
+                                                           "area = 1e-310")), "area"),
     "network position short": _c(network_study(NET.replace("[3.0, 0.0]", "[3.0]")),
                                  "position"),
     "network dimension 3": _c(network_study(NET.replace("dimension = 1", "dimension = 3")),

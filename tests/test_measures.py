@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
-from mpcbench.formulations.sensing import functions as fn
 from scipy.stats import norm
 
+from mpcbench.formulations.sensing import functions as fn
 from mpcbench.metrics import ACTIVE_MARGIN, run_metrics
 from mpcbench.ocp import ChanceConstraint
 from mpcbench.problem import MetricSpec

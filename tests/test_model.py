@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
 
 from mpcbench.errors import FormulationError, UnknownPluginError
+from mpcbench.formulations.canal import CanalFormulation
 
 
 def test_stiff_variance_settings_are_refused_with_both_values():

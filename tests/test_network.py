@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.formulations.canal.network import Network
 
 from mpcbench.errors import ConfigError
+from mpcbench.formulations.canal.network import Network
 
 
 def test_1d_preset_matches_the_thesis():
@@ -82,8 +82,8 @@ def test_names_with_hyphens_spaces_and_unicode_reach_every_generated_name(tmp_pa
     ``B é``) build, compile and solve: the names that reach CasADi and generated C are
     the OCP's C identifier, distinct for names that differ only in such characters."""
     import tomli_w
-    from mpcbench.formulations.canal import CanalFormulation
 
+    from mpcbench.formulations.canal import CanalFormulation
     from mpcbench.registry import solver
     from mpcbench.transcription import Transcription
 

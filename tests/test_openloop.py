@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
 
+from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.openloop import PRESETS, benchmark, sample_instances, scores, shifted_geometric_mean
 
 

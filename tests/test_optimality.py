@@ -6,12 +6,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.metrics import run_metrics
 from mpcbench.optimality import least_squares_multipliers, plan_quality, relative_gap
 from mpcbench.solution import Solution
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 
 @pytest.fixture(scope="module")

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench import ConfigError, Problem, Status, Transcription, run_closed_loop, run_metrics
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
 

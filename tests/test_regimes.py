@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
+
+from mpcbench.errors import ConfigError
 from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.formulations.canal.defaults import DEFAULT_REGIME, DEFAULTS, REGIMES
 from mpcbench.formulations.canal.network import Network
 from mpcbench.formulations.tanks import TanksFormulation
-
-from mpcbench.errors import ConfigError
 
 
 def _model(settings=None, network="1d", scenario="1S"):
@@ -104,10 +104,9 @@ def test_sensed_families_are_strict_too(settings):
 
 
 def _closed_loop_metrics(settings: dict, steps: int, scenario: str = "1S", seed: int = 0):
-    from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
-
     from mpcbench.closed_loop import run_closed_loop
     from mpcbench.metrics import pools_visited, run_metrics
+    from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
     from mpcbench.transcription import Transcription
 
     form = CanalFormulation("1d", settings)

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 import pytest
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.solution import Status
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 from mpcbench.transcription import Transcription
 
 
@@ -179,6 +179,7 @@ def test_cgmres_made_to_diverge_fails_cleanly_in_closed_loop(small_1s):
 
 def test_a_qp_solver_that_raises_is_a_failed_status(small_1s, monkeypatch):
     import qpsolvers
+
     from mpcbench.solvers.sqp import SqpSolver
 
     problem, tr = small_1s

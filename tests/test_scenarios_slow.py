@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
-from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.metrics import pools_visited, run_metrics
+from mpcbench.solvers.casadi_nlp import CasadiNlpSolver
 from mpcbench.transcription import Transcription
 
 pytestmark = pytest.mark.slow

@@ -20,11 +20,6 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
-from mpcbench.solvers.sqp import SqpRtiSolver, SqpSolver
-from mpcbench.solvers.sqp.evaluator import NlpEvaluator
-from mpcbench.solvers.sqp.hessian import BlockConvexifier, lower_to_dense
-from mpcbench.solvers.sqp.hpipm import HpipmBackend, stage_row_order
-from mpcbench.solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
@@ -37,6 +32,11 @@ from mpcbench.kkt import (
     lagrangian_gradient,
 )
 from mpcbench.solution import Status
+from mpcbench.solvers.sqp import SqpRtiSolver, SqpSolver
+from mpcbench.solvers.sqp.evaluator import NlpEvaluator
+from mpcbench.solvers.sqp.hessian import BlockConvexifier, lower_to_dense
+from mpcbench.solvers.sqp.hpipm import HpipmBackend, stage_row_order
+from mpcbench.solvers.sqp.qp import QpData, QpResult, QpsolversBackend, QpStatus
 from mpcbench.transcription import Transcription
 
 SCENARIOS = ("none", "1S", "2S", "1SA", "2SA")

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from mpcbench import registry
 from mpcbench.solvers.sqp.compiled import compiled_preparation, compiled_riccati
 from mpcbench.solvers.sqp.evaluator import NlpEvaluator
 from mpcbench.solvers.sqp.hessian import BlockConvexifier
 from mpcbench.solvers.sqp.riccati import RiccatiConvexifier
-
-from mpcbench import registry
 from mpcbench.transcription import Transcription
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 from backend_cases import set_up, suite_params
-from mpcbench.formulations.tanks import TanksFormulation
-from mpcbench.formulations.tanks.defaults import DEFAULTS
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import ConfigError, FormulationError, UnknownPluginError
+from mpcbench.formulations.tanks import TanksFormulation
+from mpcbench.formulations.tanks.defaults import DEFAULTS
 from mpcbench.metrics import run_metrics
 from mpcbench.transcription import Transcription
 

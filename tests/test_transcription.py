@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mpcbench.formulations.canal import CanalFormulation
 
+from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.transcription import Transcription
 
 

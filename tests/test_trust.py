@@ -333,9 +333,8 @@ def test_an_edited_network_file_means_new_runs_and_report_refuses_the_mix(
 
 
 def test_the_formulation_fingerprint_enters_the_run_id(monkeypatch):
-    from mpcbench.formulations.tanks import TanksFormulation
-
     from mpcbench.errors import ConfigError
+    from mpcbench.formulations.tanks import TanksFormulation
     from mpcbench.preflight import prepare
     from mpcbench.study import expand, parse_study
 

@@ -15,14 +15,13 @@ import re
 from pathlib import Path
 from typing import Any
 
+from mpcbench.errors import UnknownPluginError
 from mpcbench.formulations.canal.defaults import DEFAULTS, CanalSettings
 from mpcbench.formulations.canal.model import SCENARIOS, canal_spec
 from mpcbench.formulations.canal.network import Network, preset_names
 from mpcbench.formulations.canal.published import PUBLISHED
 from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation
 from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
-
-from mpcbench.errors import UnknownPluginError
 from mpcbench.presentation import Presentation
 from mpcbench.problem import ReferenceTable
 

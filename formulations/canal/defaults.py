@@ -35,9 +35,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
-from mpcbench.formulations.sensing.settings import SensingSettings
-
 from mpcbench.errors import ConfigError
+from mpcbench.formulations.sensing.settings import SensingSettings
 
 #: ``binding``'s withdrawal (level units per s) and variance rate (level² per s)
 BINDING_MEAN = -5e-3

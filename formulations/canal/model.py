@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
 from mpcbench.formulations.canal.defaults import CanalSettings
 from mpcbench.formulations.canal.network import Network
 from mpcbench.formulations.sensing.formulation import Scenario, scenario_table

@@ -36,6 +36,7 @@ an inflow from outside).
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 from functools import cached_property
@@ -44,10 +45,17 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from mpcbench.formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from mpcbench.errors import ConfigError, validation_message
+from mpcbench.formulations.canal.defaults import GATE_DEFAULTS, POOL_DEFAULTS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -62,6 +70,8 @@ class PoolSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str
     position: Point
+    #: plan area; the gate flows enter the levels divided by it (4.4), so its inverse
+    #: must be a finite number
     area: float = Field(POOL_DEFAULTS["area"], gt=0)
     reference: float = POOL_DEFAULTS["reference"]
     max: float = POOL_DEFAULTS["max"]
@@ -75,6 +85,14 @@ class PoolSpec(BaseModel):
     #: this pool's own variance rate (level² per s), replacing the settings'
     disturbance_variance: float | None = Field(None, ge=0)
     measurement: Point | None = None
+
+    @field_validator("area")
+    @classmethod
+    def _area_invertible(cls, v: float) -> float:
+        if not math.isfinite(1.0 / v):
+            raise ValueError(f"{v!r} is too small: the level change per unit flow, 1/area, "
+                             "overflows; give the area in units where it is at least 1e-300")
+        return v
 
     @model_validator(mode="after")
     def _reference_below_max(self) -> PoolSpec:

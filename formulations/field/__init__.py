@@ -13,7 +13,6 @@ from mpcbench.formulations.field.defaults import DEFAULTS, FieldSettings
 from mpcbench.formulations.field.model import SCENARIOS, field_spec
 from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulation
 from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
-
 from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "FieldFormulation", "FieldSettings"]

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from mpcbench.formulations.field.defaults import FieldSettings
-from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
-from mpcbench.formulations.sensing.model import ProcessSpec
 from scipy.optimize import brentq
 
 from mpcbench.errors import FormulationError
+from mpcbench.formulations.field.defaults import FieldSettings
+from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
+from mpcbench.formulations.sensing.model import ProcessSpec
 
 SCENARIOS: dict[str, Scenario] = scenario_table(
     Scenario("fixed", 0, False, "fixed sensors: every cell measured exactly"),

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+
+from mpcbench.errors import UnknownPluginError
 from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.formulations.sensing.settings import SensingSettings
 from mpcbench.formulations.sensing.simulation import SensingEstimator, SensingPlant
-
-from mpcbench.errors import UnknownPluginError
 from mpcbench.presentation import Presentation
 from mpcbench.problem import Problem, ReferenceTable
 

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from mpcbench.formulations.sensing import functions as fn
-from mpcbench.formulations.sensing.settings import SensingSettings
 
 from mpcbench.errors import FormulationError
+from mpcbench.formulations.sensing import functions as fn
+from mpcbench.formulations.sensing.settings import SensingSettings
 from mpcbench.ocp import OCP, ChanceConstraint
 from mpcbench.problem import MetricSpec
 

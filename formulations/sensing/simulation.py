@@ -27,9 +27,9 @@ exactly: ``x̂ = x``.
 from __future__ import annotations
 
 import numpy as np
-from mpcbench.formulations.sensing.model import Drift, SensingModel
 
 from mpcbench.fastcall import FastCall
+from mpcbench.formulations.sensing.model import Drift, SensingModel
 from mpcbench.trace import true_column
 
 

@@ -15,7 +15,6 @@ from mpcbench.formulations.sensing.formulation import Scenario, SensingFormulati
 from mpcbench.formulations.sensing.model import ProcessSpec, SensingModel
 from mpcbench.formulations.tanks.defaults import DEFAULTS, TanksSettings
 from mpcbench.formulations.tanks.model import SCENARIOS, tanks_spec
-
 from mpcbench.presentation import Presentation
 
 __all__ = ["SCENARIOS", "TanksFormulation", "TanksSettings"]

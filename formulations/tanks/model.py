@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
 from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
 from mpcbench.formulations.sensing.model import ProcessSpec
 from mpcbench.formulations.tanks.defaults import TanksSettings

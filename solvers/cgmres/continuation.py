@@ -15,15 +15,15 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from mpcbench.codegen import VECTOR_FLAGS
+from mpcbench.fastcall import FastCall
 from mpcbench.solvers.cgmres.native import compile_update
 from mpcbench.solvers.cgmres.options import CgmresOptions
 from mpcbench.solvers.cgmres.problem import Augmentation
 from mpcbench.solvers.cgmres.residual import HorizonResidual, stage_functions
 from mpcbench.solvers.cgmres.riccati import riccati_functions
 from mpcbench.solvers.cgmres.update import UpdateGraph, build_merit, build_residual, build_update
-
-from mpcbench.codegen import VECTOR_FLAGS
-from mpcbench.fastcall import FastCall
 from mpcbench.transcription import Transcription
 
 #: relative distance to its bounds below which :meth:`Continuation.condense` does not let

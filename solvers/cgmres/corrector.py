@@ -17,9 +17,9 @@ import time
 from typing import Any
 
 import numpy as np
+
 from mpcbench.solvers.cgmres.continuation import Continuation
 from mpcbench.solvers.cgmres.options import CgmresOptions
-
 from mpcbench.transcription import Transcription
 
 #: relative rounding level of the cost merit (a few hundred ulps of ``J``)

@@ -19,12 +19,12 @@ import time
 from typing import Any
 
 import numpy as np
+
+from mpcbench.solution import Solution, Status
 from mpcbench.solvers.cgmres.continuation import Continuation
 from mpcbench.solvers.cgmres.corrector import Corrector
 from mpcbench.solvers.cgmres.options import CgmresOptions
 from mpcbench.solvers.cgmres.problem import augmented_ocp
-
-from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 
 

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from importlib import resources
 
 import casadi as ca
+
+from mpcbench.codegen import compile_source
 from mpcbench.solvers.cgmres.riccati import RiccatiFunctions
 from mpcbench.solvers.cgmres.update import (
     UPDATE_INPUTS,
@@ -36,8 +38,6 @@ from mpcbench.solvers.cgmres.update import (
     UpdateGraph,
     build_update_parts,
 )
-
-from mpcbench.codegen import compile_source
 
 
 def compile_update(graph: UpdateGraph, k: int, name: str, others: list[ca.Function],

@@ -39,9 +39,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-from mpcbench.solvers.cgmres.problem import Augmentation
 
 from mpcbench.ocp import OCP
+from mpcbench.solvers.cgmres.problem import Augmentation
 
 
 def step_expr(ocp: OCP, x: ca.SX, u: ca.SX, dtau: ca.SX, integrator: str) -> ca.SX:

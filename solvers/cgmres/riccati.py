@@ -59,10 +59,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-from mpcbench.solvers.cgmres.problem import Augmentation
-from mpcbench.solvers.cgmres.residual import hamiltonian
 
 from mpcbench.ocp import OCP
+from mpcbench.solvers.cgmres.problem import Augmentation
+from mpcbench.solvers.cgmres.residual import hamiltonian
 
 
 @dataclass

@@ -55,13 +55,13 @@ import time
 from typing import Any
 
 import numpy as np
+
+from mpcbench.backend import Backend, Capabilities, SolveClock
+from mpcbench.solution import Solution, Status
 from mpcbench.solvers.cgmres.continuation import Continuation
 from mpcbench.solvers.cgmres.corrector import Corrector
 from mpcbench.solvers.cgmres.initialise import Initialiser
 from mpcbench.solvers.cgmres.options import CgmresOptions
-
-from mpcbench.backend import Backend, Capabilities, SolveClock
-from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 
 

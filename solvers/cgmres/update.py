@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+
 from mpcbench.solvers.cgmres.gmres import fdgmres
 from mpcbench.solvers.cgmres.residual import HorizonResidual
 from mpcbench.solvers.cgmres.riccati import RiccatiFunctions, RiccatiPreconditioner

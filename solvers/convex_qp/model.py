@@ -24,13 +24,13 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from mpcbench.solvers.convex_qp.direct import DirectClarabel
-from mpcbench.solvers.convex_qp.options import ConvexQpOptions
-from mpcbench.solvers.convex_qp.tightening import Tightening
 
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
+from mpcbench.solvers.convex_qp.direct import DirectClarabel
+from mpcbench.solvers.convex_qp.options import ConvexQpOptions
+from mpcbench.solvers.convex_qp.tightening import Tightening
 from mpcbench.transcription import Transcription
 
 try:  # cvxpy is an optional dependency (extra "qp")

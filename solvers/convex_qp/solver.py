@@ -12,13 +12,13 @@ import time
 from typing import Any
 
 import numpy as np
-from mpcbench.solvers.convex_qp.model import ParametricQp, cp
-from mpcbench.solvers.convex_qp.options import TOL_OBJECTIVE, ConvexQpOptions
-from mpcbench.solvers.convex_qp.tightening import Tightening
 
 from mpcbench.backend import Backend, Capabilities, SolveClock
 from mpcbench.errors import ConfigError
 from mpcbench.solution import Solution, Status
+from mpcbench.solvers.convex_qp.model import ParametricQp, cp
+from mpcbench.solvers.convex_qp.options import TOL_OBJECTIVE, ConvexQpOptions
+from mpcbench.solvers.convex_qp.tightening import Tightening
 from mpcbench.transcription import Transcription
 
 #: cvxpy solver name per variant

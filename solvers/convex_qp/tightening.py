@@ -11,11 +11,11 @@ from __future__ import annotations
 from statistics import NormalDist
 
 import numpy as np
-from mpcbench.solvers.convex_qp.options import ConvexQpOptions
 
 from mpcbench.errors import ConfigError
 from mpcbench.ocp import OCP
 from mpcbench.options import option_error
+from mpcbench.solvers.convex_qp.options import ConvexQpOptions
 
 #: floor of the linearisation variance when the OCP states none (the canal's value)
 DEFAULT_VARIANCE_FLOOR = 5e-4

@@ -53,10 +53,10 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from mpcbench.solvers.sqp.riccati import _FLUSH, RiccatiConvexifier, modify_stage, pivot_test
 
 from mpcbench.codegen import compile_functions
 from mpcbench.fastcall import FastCall
+from mpcbench.solvers.sqp.riccati import _FLUSH, RiccatiConvexifier, modify_stage, pivot_test
 
 
 @dataclass

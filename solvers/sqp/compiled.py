@@ -34,10 +34,10 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from mpcbench.solvers.sqp.hessian import BlockConvexifier
-from mpcbench.solvers.sqp.riccati import RiccatiConvexifier
 
 from mpcbench.codegen import compile_source
+from mpcbench.solvers.sqp.hessian import BlockConvexifier
+from mpcbench.solvers.sqp.riccati import RiccatiConvexifier
 from mpcbench.transcription import Transcription
 
 _KERNEL = Path(__file__).with_name("prep_kernel.c")

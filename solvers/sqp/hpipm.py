@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from mpcbench.solvers.sqp.qp import QpData, QpResult, QpStatus, QpStructure, _failed
 
 from mpcbench.errors import ConfigError, SolverUnavailableError
 from mpcbench.fastcall import FastCall
+from mpcbench.solvers.sqp.qp import QpData, QpResult, QpStatus, QpStructure, _failed
 
 #: HPIPM settings of the ``accurate`` preset (native names of CasADi's ``hpipm``
 #: option dict, plus ``tol`` for all four residual tolerances ``res_*_max``)

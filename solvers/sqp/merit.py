@@ -11,9 +11,9 @@ steps through where the nonlinear dynamics would make the monotone test cut them
 from __future__ import annotations
 
 import numpy as np
+
 from mpcbench.solvers.sqp.evaluator import Linearization, NlpEvaluator
 from mpcbench.solvers.sqp.options import SqpOptions
-
 from mpcbench.transcription import Transcription
 
 

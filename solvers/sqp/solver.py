@@ -45,15 +45,15 @@ from __future__ import annotations
 import time
 
 import numpy as np
+
+from mpcbench.backend import Backend, Capabilities, SolveClock
+from mpcbench.kkt import KktResidual, kkt_from_arrays
+from mpcbench.solution import Solution, Status
 from mpcbench.solvers.sqp.evaluator import Linearization, NlpEvaluator
 from mpcbench.solvers.sqp.merit import MeritLineSearch
 from mpcbench.solvers.sqp.options import SqpOptions
 from mpcbench.solvers.sqp.qp import QpStatus
 from mpcbench.solvers.sqp.step import QpStep, qp_solvers_available
-
-from mpcbench.backend import Backend, Capabilities, SolveClock
-from mpcbench.kkt import KktResidual, kkt_from_arrays
-from mpcbench.solution import Solution, Status
 from mpcbench.transcription import Transcription
 
 QP_STATUS = {

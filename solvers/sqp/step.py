@@ -19,6 +19,9 @@ import time
 from typing import Any
 
 import numpy as np
+
+from mpcbench.errors import ConfigError
+from mpcbench.kkt import KktResidual
 from mpcbench.solvers.sqp.active_set import RiccatiActiveSet
 from mpcbench.solvers.sqp.compiled import (
     CompiledPreparation,
@@ -41,9 +44,6 @@ from mpcbench.solvers.sqp.qp import (
     preset_settings,
 )
 from mpcbench.solvers.sqp.riccati import RiccatiConvexifier, StructureError
-
-from mpcbench.errors import ConfigError
-from mpcbench.kkt import KktResidual
 from mpcbench.transcription import Transcription
 
 
