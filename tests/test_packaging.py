@@ -84,15 +84,20 @@ def test_entry_points_name_modules_under_the_namespace():
 def test_a_source_checkout_resolves_the_namespace(tmp_path):
     """The repository on PYTHONPATH, run from elsewhere: the plugin modules come from
     its own folders, and the generic names are not importable from it."""
-    code = ("import importlib.util, mpcbench.formulations.canal as c, mpcbench.solvers.sqp as s;"
+    code = ("import importlib.util, pkgutil, mpcbench, mpcbench.formulations.canal as c,"
+            " mpcbench.solvers.sqp as s;"
             "print(c.__file__); print(s.__file__);"
-            "print(importlib.util.find_spec('mpcbench.formulations.sensing') is not None)")
+            "print(importlib.util.find_spec('mpcbench.formulations.sensing') is not None);"
+            "print(importlib.util.find_spec('mpcbench.tests') is None"
+            " and importlib.util.find_spec('mpcbench.mpcbench') is None"
+            " and 'tests' not in {m.name for m in pkgutil.iter_modules(mpcbench.__path__)})")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, text=True,
                          capture_output=True, check=True).stdout.split()
     assert Path(out[0]) == ROOT / "formulations" / "canal" / "__init__.py"
     assert Path(out[1]) == ROOT / "solvers" / "sqp" / "__init__.py"
     assert out[2] == "True"
+    assert out[3] == "True"  # only the two folders: the rest of the checkout stays outside
 
 
 def test_the_wheel_holds_the_namespace_and_its_data_only(tmp_path):
