@@ -53,10 +53,10 @@ def test_every_data_file_of_a_package_is_declared():
     for name, folder in _package_folders().items():
         for path in folder.rglob("*"):
             rel = path.relative_to(folder)
-            if (path.is_dir() or path.suffix in (".py", ".pyc", ".so") or "__pycache__"
-                    in rel.parts or any((folder / rel.parts[0] / "__init__.py").is_file()
-                                        for _ in [0] if len(rel.parts) > 1)):
-                continue
+            in_subpackage = len(rel.parts) > 1 and (folder / rel.parts[0] / "__init__.py").is_file()
+            if (path.is_dir() or path.suffix in (".py", ".pyc", ".so") or in_subpackage
+                    or "__pycache__" in rel.parts):
+                continue  # a sub-package's files are checked under its own name
             if not any(fnmatch.fnmatch(str(rel), pattern) for pattern in data.get(name, [])):
                 undeclared.append(f"{name}: {rel}")
     assert not undeclared, undeclared
