@@ -66,13 +66,14 @@ class Capabilities:
 def chance_form(ocp: OCP) -> str | None:
     """The form of the OCP's chance constraint (thesis (4.29)–(4.31)); ``None`` if it states none.
 
-    ``"joint"``: the barrier on the joint probability sits in the stage cost and the OCP
-    has no path inequalities; ``"lifted"``: the joint probability is lifted into an
-    input bounded by a path inequality.
+    ``"joint"``: the barrier on the joint probability sits in the stage cost; ``"lifted"``:
+    the joint probability is lifted into an input bounded by a path inequality
+    (:attr:`~mpcbench.ocp.ChanceConstraint.lifted`). Other path inequalities (a process'
+    rate limits) may come with either.
     """
     if ocp.chance_constraint is None:
         return None
-    return "lifted" if ocp.ng else "joint"
+    return "lifted" if ocp.chance_constraint.lifted else "joint"
 
 
 def refusal(capabilities: Capabilities, ocp: OCP, backend: str, problem: str) -> str | None:
@@ -83,8 +84,8 @@ def refusal(capabilities: Capabilities, ocp: OCP, backend: str, problem: str) ->
     form = chance_form(ocp)
     if ocp.ng and not capabilities.path_inequalities:
         why = f"it has {ocp.ng} path inequalities g(x, u, p) <= 0 per stage"
-        if form is not None:
-            why += f" (chance constraint in the {form} form)"
+        if form == "lifted":
+            why += " (the chance constraint in the lifted form among them)"
     elif form is not None and form not in capabilities.chance_forms:
         why = (f"its chance constraint is in the {form} form (accepted: "
                f"{', '.join(capabilities.chance_forms) or 'none'})")

@@ -44,6 +44,9 @@ class ChanceConstraint:
     variance_floor: float = 0.0
     #: lower limit per output (``-inf`` where there is none); ``None``: upper limits only
     lower: tuple[float, ...] | None = None
+    #: the joint probability is lifted into an input bounded by a path inequality of the
+    #: OCP (the lifted form); ``False``: the barrier on it sits in the stage cost
+    lifted: bool = False
 
     def __post_init__(self) -> None:
         upper = tuple(float(v) for v in np.asarray(self.upper, dtype=float).reshape(-1))

@@ -30,8 +30,18 @@ inflow ``q_in,i = Σ_{j into i} q_j`` down a shift register::
 Under the transcription's Euler step over ``Δt`` this is exactly ``z_i,k ← z_i,k−1``:
 the pool receives the inflow of ``m_i`` intervals before, as the plant does for a
 delay on the grid; with RK4 it is a chain of ``m_i`` first-order lags. The cost is
-``Σ_i m_i`` states. Networks with neither schedule nor modelled delay give the
-OCP of (4.9) alone, with no extra state.
+``Σ_i m_i`` states.
+
+**Rate limits.** A gate with ``rate_max`` ``r_j`` gets a state ``y_j`` (group
+:data:`PREVIOUS_FLOW`, flow units, 0 at the start: the gates were closed) with
+``ẏ_j = (ρ_a,j q_j − y_j) / Δt`` — under the Euler step ``y_j ← ρ_a,j q_j``, the flow
+applied over the previous interval, which the estimator carries from step to step —
+and two path inequalities per stage, ``|ρ_a,j q_j − y_j| ≤ r_j Δt``: each interval's
+applied flow differs from the previous one's by at most ``r_j Δt``, the first from the
+flow last applied to the canal. With RK4 ``y_j`` is a first-order lag and the
+limit approximate. Backends without path inequalities (C/GMRES) refuse such a
+network. Networks with no schedule, modelled delay or rate limit give the OCP of
+(4.9) alone, with no extra state.
 """
 
 from __future__ import annotations
@@ -48,8 +58,9 @@ from mpcbench.formulations.canal.network import Network
 from mpcbench.formulations.sensing.formulation import Scenario, scenario_table
 from mpcbench.formulations.sensing.model import Drift, KnownStates, MeanDynamics, ProcessSpec
 
-#: state groups of the known states: the schedule's clock, the inflows in transit
-CLOCK, DELAYED_INFLOW = "clock", "delayed_inflow"
+#: state groups of the known states: the schedule's clock, the inflows in transit, the
+#: rate-limited gates' flows of the previous interval
+CLOCK, DELAYED_INFLOW, PREVIOUS_FLOW = "clock", "delayed_inflow", "previous_flow"
 
 SCENARIOS: dict[str, Scenario] = scenario_table(
     Scenario("none", 0, False, "no robot; every level measured exactly (baseline)"),
@@ -118,10 +129,12 @@ def delay_intervals(network: Network, settings: CanalSettings) -> np.ndarray:
 
 def known_states(network: Network, settings: CanalSettings, mu: np.ndarray
                  ) -> KnownStates | None:
-    """The clock and the delayed inflows of the module docstring, or ``None`` (neither)."""
+    """The clock, the delayed inflows and the previous flows of the module docstring,
+    or ``None`` (none of them)."""
     net, dt = network, settings.dt
     schedules, m = net.schedules, delay_intervals(network, settings)
-    if not schedules and not m.any():
+    limited = np.flatnonzero(np.isfinite(net.rate_limits))
+    if not schedules and not m.any() and not limited.size:
         return None
     names, groups = (["clock"], {CLOCK: (0,)}) if schedules else ([], {})
     last = {}  # delayed pool -> index of its register's last state
@@ -131,6 +144,11 @@ def known_states(network: Network, settings: CanalSettings, mu: np.ndarray
             last[i] = len(names) - 1
     if last:
         groups[DELAYED_INFLOW] = tuple(range(1 if schedules else 0, len(names)))
+    previous = len(names)  # index of the first previous flow
+    names += [f"previous_flow_{net.gate_names[j]}" for j in limited]
+    if limited.size:
+        groups[PREVIOUS_FLOW] = tuple(range(previous, len(names)))
+    step_limit = ca.DM(net.rate_limits[limited] * dt)
     B = net.B.copy()
     B[list(last)] = np.minimum(B[list(last)], 0.0)  # a delayed pool's inflows wait
     A, B_now = ca.DM(net.A), ca.DM(B)
@@ -143,7 +161,12 @@ def known_states(network: Network, settings: CanalSettings, mu: np.ndarray
             first = end - m[i] + 1
             out.append((ca.mtimes(feed[i], flows) - z[first]) / dt)
             out += [(z[k - 1] - z[k]) / dt for k in range(first + 1, end + 1)]
+        out += [(flows[j] - z[previous + n]) / dt for n, j in enumerate(limited)]
         return ca.vertcat(*out)
+
+    def rate_rows(z: ca.SX, flows: ca.SX) -> ca.SX:
+        change = flows[limited.tolist()] - z[previous:]
+        return ca.vertcat(change - step_limit, -change - step_limit)
 
     def mean_dynamics(levels: ca.SX, flows: ca.SX, z: ca.SX) -> ca.SX:
         out = ca.mtimes(A, levels) + ca.mtimes(B_now, flows) + mu
@@ -156,8 +179,10 @@ def known_states(network: Network, settings: CanalSettings, mu: np.ndarray
     scale = [settings.duration] if schedules else []
     for i in last:
         scale += [max(float(net.inflow_incidence[i] @ top), 1e-12)] * int(m[i])
+    scale += [max(float(top[j]), 1e-12) for j in limited]
     return KnownStates(names=tuple(names), groups=groups, initial=np.zeros(len(names)),
-                       rate=rate, mean_dynamics=mean_dynamics, scale=np.array(scale))
+                       rate=rate, mean_dynamics=mean_dynamics, scale=np.array(scale),
+                       inequalities=rate_rows if limited.size else None)
 
 
 def canal_spec(network: Network, settings: CanalSettings, scenario: Scenario) -> ProcessSpec:

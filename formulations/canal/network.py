@@ -26,7 +26,7 @@ The file format — every field, its unit, default and validation — is documen
     name = "inflow"
     from = "outside"                   # or a pool name
     to = "P1"                          # or "outside"
-    # optional: flow_min, flow_max, actuation = [x, y]
+    # optional: flow_min, flow_max, rate_max (largest flow change per s), actuation = [x, y]
 
 **The model.** The thesis' Appendix A (its matrices) is not available, so the
 model is built from this description. Each pool is an integrator of its net
@@ -151,6 +151,9 @@ class GateSpec(BaseModel):
     to: str
     flow_min: float = GATE_DEFAULTS["flow_min"]
     flow_max: float = GATE_DEFAULTS["flow_max"]
+    #: largest change of the gate's flow per second (flow units per s); the controller
+    #: keeps each step's change within ``rate_max · dt``; ``None``: no limit
+    rate_max: float | None = Field(None, gt=0)
     actuation: Point | None = None
 
     @model_validator(mode="after")
@@ -307,9 +310,10 @@ class Network:
         (:data:`LATER_FIELDS`) appear only when they differ from their default, so a
         file that does not use them keeps the fingerprint it had before they existed."""
         data = self.spec.model_dump(mode="json", by_alias=True)
+        models = {"network": NetworkSpec, "pools": PoolSpec, "gates": GateSpec}
         for where, names in LATER_FIELDS.items():
-            model = PoolSpec if where == "pools" else NetworkSpec
-            items = data["pools"] if where == "pools" else [data]
+            model = models[where]
+            items = [data] if where == "network" else data[where]
             for item in items:
                 for name in names:
                     if item.get(name) == model.model_fields[name].default:
@@ -425,6 +429,12 @@ class Network:
         return [(index.get(g.from_, -1), index.get(g.to, -1)) for g in self.spec.gates]
 
     @property
+    def rate_limits(self) -> np.ndarray:
+        """Each gate's ``rate_max`` (flow units per s), ``inf`` where it has none."""
+        return np.array([np.inf if g.rate_max is None else g.rate_max
+                         for g in self.spec.gates], dtype=float)
+
+    @property
     def flow_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo = np.array([g.flow_min for g in self.spec.gates], dtype=float)
         hi = np.array([g.flow_max for g in self.spec.gates], dtype=float)
@@ -432,9 +442,11 @@ class Network:
 
 
 #: fields added to the network format after its first version, by where they live
-#: (``"network"``: top level, ``"pools"``: each pool); see :meth:`Network.fingerprint`
+#: (``"network"``: top level, ``"pools"``: each pool, ``"gates"``: each gate); see
+#: :meth:`Network.fingerprint`
 LATER_FIELDS: dict[str, tuple[str, ...]] = {
-    "network": ("units",), "pools": ("min", "offtake", "offtake_schedule", "delay")}
+    "network": ("units",), "pools": ("min", "offtake", "offtake_schedule", "delay"),
+    "gates": ("rate_max",)}
 
 
 def chain_network(n_pools: int, robots: int = 1, spacing: float = 2.5,

@@ -59,7 +59,8 @@ class KnownStates:
     ρ_a ⊙ u_p, z)`` in place of the spec's ``dynamics`` (e.g. the connection states
     of (4.3) feeding (4.4)). The estimator advances them by the controller's own Euler
     step; the plant is the family's (a process with known states brings its own).
-    Unbounded; no cost.
+    Unbounded; no cost; they may enter path inequalities ``inequalities(z, ρ_a ⊙ u_p) ≤ 0``
+    (e.g. a rate limit on the applied inputs against the previous ones).
     """
 
     #: one state name each (the OCP's state names)
@@ -75,6 +76,9 @@ class KnownStates:
     #: typical magnitude of each, for problem scaling (:meth:`SensingModel.scaling`);
     #: ``None``: 1
     scale: np.ndarray | None = None
+    #: path inequalities ``g(z, applied inputs) ≤ 0`` of every stage (CasADi SX in, SX
+    #: column out); ``None``: none
+    inequalities: Callable[[ca.SX, ca.SX], ca.SX] | None = None
 
 
 @dataclass(frozen=True)
@@ -309,12 +313,17 @@ class SensingModel:
                                    log_joint=self.log_joint, x_min=spec.lower_limits)
 
     def path_inequalities(self) -> ca.SX:
-        """``s − Σ log p_i ≤ 0`` in the lifted form, none in the joint form."""
-        if self.log_joint is None:
-            return ca.SX(0, 1)
-        return fn.lifted_chance_constraint(self.log_joint, self.xm, self.v, self.spec.upper,
-                                           self.settings.variance_floor,
-                                           self.spec.lower_limits)
+        """``s − Σ log p_i ≤ 0`` in the lifted form (none in the joint form), then the
+        known states' inequalities (:attr:`KnownStates.inequalities`), if any."""
+        rows = []
+        if self.log_joint is not None:
+            rows.append(fn.lifted_chance_constraint(
+                self.log_joint, self.xm, self.v, self.spec.upper,
+                self.settings.variance_floor, self.spec.lower_limits))
+        known = self.spec.known
+        if known is not None and known.inequalities is not None:
+            rows.append(known.inequalities(self.z, self.flows_applied))
+        return ca.vertcat(*rows) if rows else ca.SX(0, 1)
 
     # ------------------------------------------------------------------ OCP
     def names(self) -> tuple[list[str], list[str], dict, dict]:
@@ -362,7 +371,8 @@ class SensingModel:
                 upper=tuple(np.asarray(spec.upper, dtype=float)), theta=s.theta,
                 mean_group=mean_group(spec.kind), variance_group=variance_group(spec.kind),
                 variance_floor=s.variance_floor,
-                lower=None if spec.lower_limits is None else tuple(spec.lower_limits)),
+                lower=None if spec.lower_limits is None else tuple(spec.lower_limits),
+                lifted=self.log_joint is not None),
         )
 
     def metrics(self) -> MetricSpec:
