@@ -486,6 +486,13 @@ def test_powell_penalty_converges_from_the_field_cold_start(field_cold):
     assert result["powell"].extras["penalty"] < 1e3
     assert result["monotone"].status == Status.MAX_ITER
     assert result["monotone"].extras["penalty"] > 1e5
+    # with second-order corrections: the same optimum in fewer iterations (24, 33)
+    s = SqpSolver("osqp")
+    s.setup(tr, {"preset": "mpc", "second_order_correction": True})
+    corrected = s.solve(x0, None, None)
+    assert corrected.status == Status.SUCCESS and corrected.extras["corrections_taken"] >= 1
+    assert corrected.iterations < result["powell"].iterations
+    assert corrected.cost == pytest.approx(result["powell"].cost, rel=1e-6)
 
 
 def test_a_failed_solve_is_continued_not_restarted(field_cold):

@@ -111,6 +111,16 @@ class SqpOptions(TimeLimit, WarmStart, Tolerance):
     solve. On the field formulation's cold start the monotone penalty reaches
     ~6e6 and cuts every step to α ≈ 0.004 (219 / >400 iterations); with
     Powell's rule the same starts converge in 33–51 iterations."""
+    second_order_correction: bool = False
+    """Full SQP with the merit line search: when the full step fails the Armijo test,
+    try one second-order correction (Nocedal & Wright §18.3, (18.51); one more QP
+    solve) before backtracking — the QP again with the constraint values at the
+    trial point less their linear prediction, its step taken in full if it passes
+    (the multipliers stay the first QP's). Where the dynamics' curvature (robots'
+    proximity, bilinear actuated flows) makes full steps raise the constraint
+    violation, this keeps full steps that backtracking would cut (Maratos effect).
+    Not the default: on the canals it helps some scenarios and not others
+    (``docs/benchmarks.md``); ``False``: backtrack at once."""
     nonmonotone: int = Field(4, ge=1)
     """The Armijo test compares with the largest merit value of the last
     ``nonmonotone`` iterates (``1``: monotone). Lets full steps through where

@@ -187,6 +187,7 @@ class SqpSolver(Backend):
         o, nlp = self.opts, self.nlp
         timers = dict.fromkeys(TIMERS, 0.0)
         qp_iters, nu, it, kkt, active_set_steps = 0, 0.0, 0, None, 0
+        corrections = [0, 0]  # second-order corrections tried, taken
         status, cost = Status.MAX_ITER, float("nan")
         lin = None
         self.merit.start()
@@ -224,21 +225,33 @@ class SqpSolver(Backend):
                 message = f"QP {res.status.value}: {res.message}"
                 break
             tc = time.perf_counter()
-            alpha, ok = 1.0, True
+            alpha, ok, d = 1.0, True, res.d
             if o.globalization == "merit":
                 nu = self.merit.penalty(nu, res.lam_g)
-                alpha, ok = self.merit.search(w, par, lin, res.d, nu,
-                                              res.status == QpStatus.SOLVED)
+                correct = None
+                if o.second_order_correction:
+                    delta = self.step.delta(kkt, it - 1)
+
+                    def correct(w_trial, g_trial, w=w, lin=lin, lam_g=lam_g, lam_w=lam_w,
+                                delta=delta, d=res.d):
+                        corrections[0] += 1
+                        return self.step.correction(w, par, lin, lam_g, lam_w, delta, d,
+                                                    w_trial, g_trial)
+                alpha, ok, d = self.merit.search(w, par, lin, res.d, nu,
+                                                 res.status == QpStatus.SOLVED, correct)
+                corrections[1] += int(d is not res.d)
             timers["t_globalize"] += time.perf_counter() - tc
             if not ok:
                 status = Status.ACCEPTABLE if kkt.max <= o.acceptable_tol else Status.DIVERGED
                 message = "line search failed"
                 break
-            w = np.clip(w + alpha * res.d, nlp.lbw, nlp.ubw)
+            w = np.clip(w + alpha * d, nlp.lbw, nlp.ubw)
             lam_g = lam_g + alpha * (res.lam_g - lam_g)
             lam_w = lam_w + alpha * (res.lam_w - lam_w)
         extras: dict[str, float] = {"qp_iterations": float(qp_iters), "penalty": nu,
-                                    "active_set_steps": float(active_set_steps)}
+                                    "active_set_steps": float(active_set_steps),
+                                    "corrections_tried": float(corrections[0]),
+                                    "corrections_taken": float(corrections[1])}
         if kkt is not None:
             extras.update(kkt.as_dict())
         if message:

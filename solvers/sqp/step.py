@@ -240,6 +240,24 @@ class QpStep:
         return QpResult(step.d, step.lam_g, step.lam_w, QpStatus.SOLVED, step.sweeps,
                         t_solve=time.perf_counter() - t0, info={"active_set": 1.0})
 
+    def correction(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
+                   lam_g: np.ndarray, lam_w: np.ndarray, delta: float, d: np.ndarray,
+                   w_trial: np.ndarray, g_trial: np.ndarray) -> np.ndarray | None:
+        """The second-order correction of step ``d`` (Nocedal & Wright (18.51)), or ``None``.
+
+        The QP of ``w`` with the constraint values ``c(w_trial) − J (w_trial − w)`` in
+        place of ``c(w)``: its step keeps ``d``'s linear model but meets the constraints'
+        curvature at the trial point ``w_trial`` (``w + d`` within the bounds). Solved by
+        the QP solver (warm-started at ``d``); ``None`` if it fails.
+        """
+        jac = self.ev.jac_view(lin.jac_nz)
+        hess = None if lin.hess_nz is None else lin.hess_nz.copy()  # not prep's bounds
+        shifted = Linearization(f=lin.f, g=g_trial - jac @ (w_trial - w), grad_f=lin.grad_f,
+                                jac_nz=lin.jac_nz, hess_nz=hess, Px=lin.Px)
+        qp = self.build(w, par, shifted, lam_g, delta, lam_w, hess)
+        res = self.solve_qp(qp, d, lam_g, lam_w)
+        return res.d if res.status == QpStatus.SOLVED else None
+
     def step(self, w: np.ndarray, par: np.ndarray, lin: Linearization, lam_g: np.ndarray,
              lam_w: np.ndarray, kkt: KktResidual, iteration: int,
              d_prev: np.ndarray | None = None) -> QpResult:
