@@ -41,7 +41,9 @@ def _qp_step(x: np.ndarray, c_value: float) -> np.ndarray:
     return -grad - mult * jac
 
 
-def _search(theta: float, with_correction: bool):
+def _search(theta: float, correction: str):
+    """The merit search at ``(cos θ, sin θ)`` along the exact SQP step; ``correction``:
+    ``"none"``, ``"qp"`` (the corrected QP in closed form) or ``"failing"`` (it gives none)."""
     x = np.array([np.cos(theta), np.sin(theta)])
     nlp = SimpleNamespace(lbw=np.full(2, -np.inf), ubw=np.full(2, np.inf),
                           lbg=np.zeros(1), ubg=np.zeros(1))
@@ -53,27 +55,29 @@ def _search(theta: float, with_correction: bool):
     d = _qp_step(x, float(_c(x)[0]))
     seen = []
 
-    def correction(w_trial: np.ndarray, g_trial: np.ndarray) -> np.ndarray:
+    def corrected(w_trial: np.ndarray, g_trial: np.ndarray) -> np.ndarray | None:
         seen.append(w_trial.copy())
+        if correction == "failing":
+            return None
         return _qp_step(x, float(g_trial[0] - 2.0 * x @ (w_trial - x)))
 
     alpha, ok, step = merit.search(x, np.zeros(0), lin, d, nu=2.0 * LAMBDA,
-                                   correction=correction if with_correction else None)
+                                   correction=None if correction == "none" else corrected)
     return x, d, alpha, ok, step, seen
 
 
 def test_the_exact_step_on_the_circle_is_the_textbook_one():
     theta = 0.3
-    _, d, *_ = _search(theta, False)
+    _, d, *_ = _search(theta, "none")
     np.testing.assert_allclose(d, [np.sin(theta) ** 2, -np.sin(theta) * np.cos(theta)],
                                rtol=1e-12)
 
 
 @pytest.mark.parametrize("theta", [0.05, 0.2, 0.4])  # near the solution: a local remedy
 def test_backtracking_cuts_the_maratos_step_and_the_correction_keeps_a_full_one(theta):
-    x, d, alpha, ok, step, seen = _search(theta, False)
+    x, d, alpha, ok, step, seen = _search(theta, "none")
     assert ok and alpha < 1.0 and step is d  # the full step raised the merit function
-    x, d, alpha, ok, step, seen = _search(theta, True)
+    x, d, alpha, ok, step, seen = _search(theta, "qp")
     assert ok and alpha == 1.0 and step is not d
     np.testing.assert_allclose(seen[0], x + d, rtol=0, atol=0)  # corrected at x + d
     solution = np.array([1.0, 0.0])
@@ -82,18 +86,8 @@ def test_backtracking_cuts_the_maratos_step_and_the_correction_keeps_a_full_one(
 
 
 def test_a_correction_that_fails_falls_back_to_backtracking():
-    x = np.array([np.cos(0.3), np.sin(0.3)])
-    nlp = SimpleNamespace(lbw=np.full(2, -np.inf), ubw=np.full(2, np.inf),
-                          lbg=np.zeros(1), ubg=np.zeros(1))
-    ev = SimpleNamespace(objective=lambda w, par: _f(w), constraints=lambda w, par: _c(w))
-    merit = MeritLineSearch(nlp, ev, SqpOptions(nonmonotone=1))
-    merit.start()
-    lin = Linearization(f=_f(x), g=_c(x), grad_f=4.0 * x - np.array([1.0, 0.0]),
-                        jac_nz=2.0 * x)
-    d = _qp_step(x, float(_c(x)[0]))
-    alpha, ok, step = merit.search(x, np.zeros(0), lin, d, 2.0 * LAMBDA,
-                                   correction=lambda w, g: None)
-    assert ok and alpha < 1.0 and step is d
+    x, d, alpha, ok, step, seen = _search(0.3, "failing")
+    assert len(seen) == 1 and ok and alpha < 1.0 and step is d
 
 
 def test_the_canal_closed_loop_counts_its_corrections_and_meets_the_tolerance():
