@@ -117,16 +117,19 @@ def _largest_change(trace, columns: list[str]) -> float:
     return float(np.abs(np.diff(np.vstack([np.zeros(len(columns)), flows]), axis=0)).max())
 
 
-@pytest.mark.parametrize(("backend", "tolerance"), [
-    ("casadi:ipopt", 1e-8), ("sqp-rti:osqp", 1e-8),
-    ("convex-qp:osqp", 1e-5)])  # the convex QP's OSQP: eps_abs = 1e-5 (polished)
-def test_a_closed_loop_keeps_every_step_within_the_limit(backend, tolerance):
+@pytest.mark.parametrize(("backend", "tolerance", "scaling"), [
+    ("casadi:ipopt", 1e-8, "none"), ("sqp-rti:osqp", 1e-8, "none"),
+    ("convex-qp:osqp", 1e-5, "none"),  # the convex QP's OSQP: eps_abs = 1e-5 (polished)
+    ("casadi:ipopt", 1e-8, "bounds"), ("sqp-rti:osqp", 1e-8, "bounds")])
+def test_a_closed_loop_keeps_every_step_within_the_limit(backend, tolerance, scaling):
     """The loop without limits changes a flow by more than ``rate_max · dt`` in one step;
-    with them no step of the applied flows does, to the solver's feasibility tolerance."""
+    with them no step of the applied flows does, to the solver's feasibility tolerance,
+    also when the solvers see the problem scaled (the previous flows among its states)."""
     columns = ["input_flow_in", "input_flow_A-B", "input_flow_out"]
     changes = {}
     for rates in (None, {"in": RATE, "A-B": RATE, "out": RATE}):
-        problem = _problem(rates, disturbance_mean=-0.02)
+        problem = _problem(rates, disturbance_mean=-0.02, problem_scaling=scaling)
+        assert (problem.scaling is not None) == (scaling == "bounds")
         tr = Transcription(problem.solver_ocp, compiled=False)
         solver = registry.solver(backend)
         solver.setup(tr, {})
