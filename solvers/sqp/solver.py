@@ -230,13 +230,11 @@ class SqpSolver(Backend):
                 nu = self.merit.penalty(nu, res.lam_g)
                 correct = None
                 if o.second_order_correction:
-                    delta = self.step.delta(kkt, it - 1)
-
-                    def correct(w_trial, g_trial, w=w, lin=lin, lam_g=lam_g, lam_w=lam_w,
-                                delta=delta, d=res.d):
+                    def correct(w_trial: np.ndarray, g_trial: np.ndarray, w=w, lin=lin,
+                                lam_g=lam_g, lam_w=lam_w, d=res.d) -> np.ndarray | None:
                         corrections[0] += 1
-                        return self.step.correction(w, par, lin, lam_g, lam_w, delta, d,
-                                                    w_trial, g_trial)
+                        return self.step.correction(w, par, lin, lam_g, lam_w, d, w_trial,
+                                                    g_trial)
                 alpha, ok, d = self.merit.search(w, par, lin, res.d, nu,
                                                  res.status == QpStatus.SOLVED, correct)
                 corrections[1] += int(d is not res.d)

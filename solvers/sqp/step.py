@@ -100,6 +100,8 @@ class QpStep:
             self.qp_backend.accept_max_iter = (family == "sqp" and opts.accept_inexact_qp
                                                and opts.globalization == "merit")
         self._act: tuple[np.ndarray, np.ndarray] | None = None
+        #: the Hessian nonzeros and eigenvalue floor of the last :meth:`step`
+        self._last: tuple[np.ndarray, float] | None = None
 
     # ----------------------------------------------------------- QP solvers
     def _backend(self, solver: str) -> Any:
@@ -241,19 +243,22 @@ class QpStep:
                         t_solve=time.perf_counter() - t0, info={"active_set": 1.0})
 
     def correction(self, w: np.ndarray, par: np.ndarray, lin: Linearization,
-                   lam_g: np.ndarray, lam_w: np.ndarray, delta: float, d: np.ndarray,
+                   lam_g: np.ndarray, lam_w: np.ndarray, d: np.ndarray,
                    w_trial: np.ndarray, g_trial: np.ndarray) -> np.ndarray | None:
-        """The second-order correction of step ``d`` (Nocedal & Wright (18.51)), or ``None``.
+        """The second-order correction of the last :meth:`step` ``d`` (Nocedal & Wright
+        (18.51)), or ``None``.
 
         The QP of ``w`` with the constraint values ``c(w_trial) − J (w_trial − w)`` in
-        place of ``c(w)``: its step keeps ``d``'s linear model but meets the constraints'
-        curvature at the trial point ``w_trial`` (``w + d`` within the bounds). Solved by
-        the QP solver (warm-started at ``d``); ``None`` if it fails.
+        place of ``c(w)`` and the last step's Hessian and floor: its step keeps ``d``'s
+        model but meets the constraints' curvature at the trial point ``w_trial`` (``w +
+        d`` within the bounds). Solved by the QP solver (warm-started at ``d``); ``None``
+        if it fails.
         """
+        hess, delta = self._last
         jac = self.ev.jac_view(lin.jac_nz)
-        hess = None if lin.hess_nz is None else lin.hess_nz.copy()  # not prep's bounds
+        # no Hessian in the shifted point: its bounds are computed here, not taken from prep
         shifted = Linearization(f=lin.f, g=g_trial - jac @ (w_trial - w), grad_f=lin.grad_f,
-                                jac_nz=lin.jac_nz, hess_nz=hess, Px=lin.Px)
+                                jac_nz=lin.jac_nz, Px=lin.Px)
         qp = self.build(w, par, shifted, lam_g, delta, lam_w, hess)
         res = self.solve_qp(qp, d, lam_g, lam_w)
         return res.d if res.status == QpStatus.SOLVED else None
@@ -268,6 +273,7 @@ class QpStep:
         tb = time.perf_counter()
         delta = self.delta(kkt, iteration)
         hess = lin.hess_nz if lin.hess_nz is not None else self.hessian(w, par, lam_g)
+        self._last = (hess, delta)  # for a correction of this step (:meth:`correction`)
         res = self.active_set_step(w, lin, hess, lam_g, lam_w, delta, kkt)
         if res is None:
             qp = self.build(w, par, lin, lam_g, delta, lam_w, hess)
