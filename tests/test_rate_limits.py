@@ -47,7 +47,8 @@ def _problem(rates: dict[str, float] | None, scenario: str = "1S", **settings):
 
 @pytest.mark.parametrize(("value", "needle"), [
     (0.0, "greater than 0"), (-1.0, "greater than 0"), (float("nan"), "finite number"),
-    (float("inf"), "finite number"), ("fast", "valid number")])
+    (float("inf"), "finite number"), ("fast", "valid number"),
+    (True, "valid number"), ("0.01", "valid number")])  # no bool or text taken as a number
 def test_a_rate_limit_must_be_a_positive_finite_number(value, needle):
     with pytest.raises(ConfigError, match=rf"gates\.1\.rate_max.*{needle}") as err:
         Network.from_dict(_data({"A-B": value}))

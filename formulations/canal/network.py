@@ -84,7 +84,7 @@ ScheduleEntry = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 class PoolSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     name: str
     position: Point
     #: plan area; the gate flows enter the levels divided by it (4.4), so its inverse
@@ -145,7 +145,8 @@ class PoolSpec(BaseModel):
 
 
 class GateSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False,
+                              strict=True)
     name: str
     from_: str = Field(alias="from")
     to: str
@@ -166,7 +167,7 @@ class GateSpec(BaseModel):
 
 
 class NetworkSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     name: str
     description: str = ""
     #: "si" (lengths and levels m, flows m³/s, areas m², time s) or "abstract" (the
