@@ -31,7 +31,9 @@ condensed (Katayama & Ohtsuka): the recursions are run with the residuals added,
 
 Everything is built from two small SX stage functions evaluated over the horizon with
 ``mapaccum`` (forward states, reversed backward costates), so that generated C stays
-the size of one stage and loops over stages.
+the size of one stage and loops over stages. The forward stage hands the step's
+``tanh`` and ``exp`` values on to the backward stage, which differentiates through
+them instead of evaluating them again (:mod:`.tape`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import casadi as ca
 
 from mpcbench.ocp import OCP
 from mpcbench.solvers.cgmres.problem import Augmentation
+from mpcbench.solvers.cgmres.tape import Outsourced, outsource
 
 
 def step_expr(ocp: OCP, x: ca.SX, u: ca.SX, dtau: ca.SX, integrator: str) -> ca.SX:
@@ -58,17 +61,18 @@ def step_expr(ocp: OCP, x: ca.SX, u: ca.SX, dtau: ca.SX, integrator: str) -> ca.
 
 
 def hamiltonian(ocp: OCP, aug: Augmentation, x: ca.SX, ub: ca.SX, lam: ca.SX, dtau: ca.SX,
-                integrator: str) -> tuple[ca.SX, ca.SX]:
+                integrator: str, step: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """``(H_k, F_Δτ(x_k, u_k))``: the discrete Hamiltonian of the module docstring.
 
     ``ub = [u; v; μ]`` holds inputs, dummies and dummy multipliers, ``lam`` is
-    ``λ_{k+1}``.
+    ``λ_{k+1}``. ``step`` is the step's expression if it is given (the step with its
+    handed-on values as symbols, :mod:`.tape`).
     """
     nu, nd = ocp.nu, aug.n_dummy
     u, v, mu = ub[:nu], ub[nu:nu + nd], ub[nu + nd:]
     lfun = ca.Function("l", [ocp.x, ocp.u, ocp.p], [ocp.l])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
-    x_next = step_expr(ocp, x, u, dtau, integrator)
+    x_next = step_expr(ocp, x, u, dtau, integrator) if step is None else step
     H = dtau * (lfun(x, u, ocp.p) + bar(x) - aug.r_v * ca.sum1(v)) + ca.dot(lam, x_next)
     if nd:
         H += ca.dot(mu, aug.dummy_constraint(ocp, u, v))
@@ -79,8 +83,8 @@ def hamiltonian(ocp: OCP, aug: Augmentation, x: ca.SX, ub: ca.SX, lam: ca.SX, dt
 class StageFunctions:
     """SX stage functions of the C/GMRES conditions (inputs use ``p`` and ``Δτ`` last)."""
 
-    fwd: ca.Function  # (x, ū, e, p, Δτ) -> F_Δτ(x, u) + e
-    bwd: ca.Function  # (λ', x, ū, r, p, Δτ) -> (H_x + r, H_ū)
+    fwd: ca.Function  # (x, ū, e, p, Δτ) -> (F_Δτ(x, u) + e, t)   [t: .tape, handed on]
+    bwd: ca.Function  # (λ', x, ū, r, t, p, Δτ) -> (H_x + r, H_ū)
     stage: ca.Function  # (x, ū, λ', p, Δτ) -> (H_x, H_ū)     [no accumulator]
     terminal: ca.Function  # (x_N, p, Δτ) -> φ_x + Δτ b_x
     cost: ca.Function  # (x, u, p, Δτ) -> Δτ L  (the common NLP's stage cost)
@@ -107,6 +111,13 @@ def stage_functions(ocp: OCP, aug: Augmentation, integrator: str = "euler") -> S
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
     H, x_next = hamiltonian(ocp, aug, x, ub, lam, dtau, integrator)
     Hx, Hub = ca.gradient(H, x), ca.gradient(H, ub)
+    # the backward stage takes the step's tanh/exp values from the forward stage
+    try:
+        tape = outsource(x_next, [x, ub, p, dtau])
+    except NotImplementedError:
+        tape = Outsourced(x_next, x_next, *(ca.SX(0, 1),) * 4)
+    H_t, _ = hamiltonian(ocp, aug, x, ub, lam, dtau, integrator, step=tape.expr)
+    grad_t = tape.gradient(H_t, ca.vertcat(x, ub))
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     lamN = ca.gradient(phi(x, p) + dtau * bar(x), x)
     # Preconditioner: per stage and bounded input the 3×3 block of ∂²H/∂ū² in
@@ -132,8 +143,9 @@ def stage_functions(ocp: OCP, aug: Augmentation, integrator: str = "euler") -> S
         z[nu + nd + j] = ca.if_else(ok, (-m * bi * r1 - ai * di * r2 + ai * m * r3) / det, r3)
     Huu = ca.diag(ca.hessian(H, u)[0])
     return StageFunctions(
-        fwd=ca.Function("cg_fwd", [x, ub, e, p, dtau], [x_next + e]),
-        bwd=ca.Function("cg_bwd", [lam, x, ub, r, p, dtau], [Hx + r, Hub]),
+        fwd=ca.Function("cg_fwd", [x, ub, e, p, dtau], [tape.value + e, tape.handed]),
+        bwd=ca.Function("cg_bwd", [lam, x, ub, r, tape.t, p, dtau],
+                        [grad_t[:nx] + r, grad_t[nx:]]),
         stage=ca.Function("cg_stage", [x, ub, lam, p, dtau], [Hx, Hub]),
         terminal=ca.Function("cg_terminal", [x, p, dtau], [lamN]),
         cost=ca.Function("cg_cost", [x, u, p, dtau], [dtau * lfun(x, u, p)]),
@@ -177,12 +189,13 @@ class HorizonResidual:
         and costates (module docstring).
         """
         N, nx = self.N, self.nx
-        Xn = self._fwd(x0, U, E, p, dtau)  # x_1 .. x_N
+        Xn, T = self._fwd(x0, U, E, p, dtau)  # x_1 .. x_N, the values handed on
         Xs = ca.horzcat(x0, Xn[:, : N - 1])  # x_0 .. x_{N-1}
         lamN = self.sf.terminal(Xn[:, N - 1], p, dtau) + R[:, N - 1]
         Rb = ca.horzcat(ca.MX.zeros(nx, 1), R[:, : N - 1])  # r for λ_0 .. λ_{N-1}
-        lam_rev, hu_rev = self._bwd(lamN, Xs[:, self._rev], U[:, self._rev], Rb[:, self._rev],
-                                    p, dtau)
+        rev = self._rev
+        lam_rev, hu_rev = self._bwd(lamN, Xs[:, rev], U[:, rev], Rb[:, rev], T[:, rev], p,
+                                    dtau)
         lam = lam_rev[:, self._rev]  # λ_0 .. λ_{N-1}
         Lam = ca.horzcat(lam[:, 1:], lamN)  # λ_1 .. λ_N
         return hu_rev[:, self._rev], Xn, Lam
@@ -199,7 +212,7 @@ class HorizonResidual:
         return Hu, E, R
 
     def _fwd_map(self, Xs: ca.MX, U: ca.MX, p: ca.MX, dtau: ca.MX) -> ca.MX:
-        return self.sf.fwd.map(self.N)(Xs, U, ca.MX.zeros(self.nx, self.N), p, dtau)
+        return self.sf.fwd.map(self.N)(Xs, U, ca.MX.zeros(self.nx, self.N), p, dtau)[0]
 
     def cost(self, X: ca.MX, U: ca.MX, x0: ca.MX, p: ca.MX, dtau: ca.MX) -> ca.MX:
         """The common NLP's objective ``Σ Δτ L(x_k, u_k) + φ(x_N)`` of a trajectory."""
@@ -218,7 +231,7 @@ class HorizonResidual:
         the single-shooting ``F``.
         """
         zero = ca.MX.zeros(self.nx, self.N)
-        X = self._fwd(x0, U, zero, p, dtau)
+        X, _ = self._fwd(x0, U, zero, p, dtau)
         Xs = ca.horzcat(x0, X[:, : self.N - 1])
         return ca.sum2(self._merit(Xs, U, p, dtau)) + self.sf.terminal_merit(
             X[:, self.N - 1], p, dtau)
