@@ -11,9 +11,10 @@ update) calls them:
 
 1. ``pre`` — ``F``, ``F_xt``, the right-hand side, the preconditioner's
    factorisation and the plan's cost;
-2. the GMRES loop, calling ``product`` (one ``F`` each) and the preconditioner
-   (the Riccati preconditioner's two sweeps are C loops over its stage functions,
-   ``precond`` otherwise);
+2. the GMRES loop, calling the product (one ``F`` each: with difference products
+   C loops over the stage functions of ``F``, the generated ``product`` otherwise)
+   and the preconditioner (the Riccati preconditioner's two sweeps are C loops over
+   its stage functions, ``precond`` otherwise);
 3. ``U ← U + Δt U̇`` (multiple shooting: ``X, Λ`` from the products' side outputs).
 
 The driver exposes CasADi's external-function interface with the inputs and
@@ -53,12 +54,16 @@ def compile_update(graph: UpdateGraph, k: int, name: str, others: list[ca.Functi
     sweeps = graph.precondition == "riccati"
     if sweeps and riccati is None:
         raise ValueError("the Riccati sweeps need the Riccati stage functions")
-    pieces = [pre, product] + ([riccati.backward, riccati.forward] if sweeps else [precond])
+    loops = graph.products == "difference"
+    sf = graph.hr.sf
+    pieces = [pre] + ([sf.fwd, sf.bwd, sf.terminal] if loops else [product])
+    pieces += [riccati.backward, riccati.forward] if sweeps else [precond]
     gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
     for fun in [*pieces, *others]:
         gen.add(fun)
     prec = _riccati_sweeps(graph, pre, riccati) if sweeps else precond
-    source = gen.dump() + _template() + driver_source(graph, k, name, pre, product, prec)
+    apply = _product_loops(graph, pre) if loops else product
+    source = gen.dump() + _template() + driver_source(graph, k, name, pre, apply, prec)
     lib = compile_source(source, tag, flags)
     if lib is None:
         return None
@@ -73,7 +78,7 @@ def _dense_pattern(shape: tuple[int, int]) -> str:
     return f"{{{shape[0]}, {shape[1]}, 1}}"
 
 
-def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) -> Sweeps:
+def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) -> CPiece:
     """The C preconditioner: backward then forward sweep, one stage function call per stage.
 
     The factors ``[A, B, R̄⁻¹, K]`` are stored in the recursion's (reversed) stage order
@@ -115,7 +120,88 @@ def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) 
   return 0;
 }}
 """
-    return Sweeps(body, [bwd, fwd], 2 * nx + nu * N)
+    return CPiece(body, [bwd, fwd], 2 * nx + nu * N)
+
+
+def _product_loops(graph: UpdateGraph, pre: ca.Function) -> CPiece:
+    """The difference product ``A v`` (:meth:`.update.UpdateGraph.product`) as C loops
+    over the stage functions: ``Ū = U + (h/|v|) v``, the forward stage over the
+    horizon (states and the values it hands on, :mod:`.tape`), the terminal costate,
+    the backward stage over the reversed horizon, and ``|v| (F(Ū) - F_xt)/h + ρ P_u v``,
+    without copying vectors into and out of stage order between the loops. Multiple
+    shooting adds the residuals ``E, R`` in the recursions and writes ``X̂, Λ̂`` to the
+    side outputs.
+    """
+    sf = graph.hr.sf
+    nx, N, nb, nu = graph.hr.nx, graph.hr.N, graph.nb, graph.hr.nu
+    n, nt = graph.n, sf.fwd.nnz_out(1)
+    multiple = graph.multiple
+    offs = _offsets(pre)
+    ctx = {nm: f"c->pre + {offs['ctx_' + nm]}" for nm in ProductContext.names(multiple)
+           if nm != "U"}
+    p = ctx["p"] if graph.inputs[4].numel() else "0"
+    fwd, bwd, term = sf.fwd.name(), sf.bwd.name(), sf.terminal.name()
+    x_at = f"(st ? X + (st - 1) * {nx} : xh)"  # x_st: the initial state, then X's columns
+    E = f"E + st * {nx}" if multiple else "0"
+    R_at = f"(st ? R + (st - 1) * {nx} : 0)" if multiple else "0"
+    forward = _stage_call(fwd, [x_at, f"Ub + st * {nb}", E, p, "dt"],
+                          [f"X + st * {nx}", f"T + st * {nt}" if nt else "0"])
+    terminal = _stage_call(term, [f"X + {(N - 1) * nx}", p, "dt"], ["l0"])
+    backward = _stage_call(bwd, ["l0", x_at, f"Ub + st * {nb}", R_at,
+                                 f"T + st * {nt}" if nt else "0", p, "dt"],
+                           ["l1", f"out + st * {nb}"])
+    ms_decl = f"  const casadi_real *E = {ctx['E_scaled']}, *R = {ctx['R_scaled']};\n" \
+        if multiple else ""
+    ms_last = (f"  for (i = 0; i < {nx}; ++i) {{ l0[i] += R[{(N - 1) * nx} + i]; "
+               f"L[{(N - 1) * nx} + i] = l0[i]; }}\n") if multiple else ""
+    ms_keep = (f"    if (st) for (i = 0; i < {nx}; ++i) L[(st - 1) * {nx} + i] = l1[i];\n"
+               if multiple else "")
+    ms_sides = ""
+    if multiple:
+        ns = nx * N
+        ms_sides = f"""  {{ /* the side outputs: X_xt + |v| (X(Ub) - X_xt), likewise for Lam */
+    const casadi_real *Xxt = {ctx['Xxt']}, *Lxt = {ctx['Lxt']};
+    casadi_real *Xs = c->sides + (2 * j) * {ns}, *Ls = c->sides + (2 * j + 1) * {ns};
+    for (i = 0; i < {ns}; ++i) {{
+      Xs[i] = Xxt[i] + scale * (X[i] - Xxt[i]);
+      Ls[i] = Lxt[i] + scale * (L[i] - Lxt[i]);
+    }}
+  }}
+"""
+    scratch = n + nx * N + nt * N + 2 * nx + (nx * N if multiple else 0)
+    body = f"""static int cg_apply(void* data, casadi_int j, const casadi_real* v,
+                    casadi_real* out) {{
+  /* A v = |v| (F(U + h v/|v|, xh) - F_xt)/h + rho P_u v, stage by stage */
+  cg_data* c = (cg_data*)data;
+  const casadi_real *xh = {ctx['xh']}, *dt = {ctx['dtau_h']}, *Fxt = {ctx['Fxt']};
+{ms_decl}  casadi_real h = c->pre[{offs['ctx_h']}], rho = c->pre[{offs['ctx_rho']}];
+  casadi_real *Ub = c->prod, *X = Ub + {n}, *T = X + {nx * N}, *l0 = T + {nt * N};
+  casadi_real *l1 = l0 + {nx}, *L = l1 + {nx}, *tmp, nv = 0, scale, step, back;
+  casadi_int i, st;
+  (void)L;
+  for (i = 0; i < {n}; ++i) nv += v[i] * v[i];
+  nv = sqrt(nv);
+  scale = nv > 1e-300 ? nv : 1;
+  step = h / scale;
+  for (i = 0; i < {n}; ++i) Ub[i] = c->U[i] + step * v[i];
+  for (st = 0; st < {N}; ++st) {{ /* states x_1 .. x_N and the values handed on */
+{forward}
+  }}
+{terminal}
+{ms_last}  for (st = {N - 1}; st >= 0; --st) {{ /* costates and H_u, backward */
+{backward}
+{ms_keep}    tmp = l0; l0 = l1; l1 = tmp;
+  }}
+  back = scale / h;
+  for (st = 0; st < {N}; ++st)
+    for (i = 0; i < {nb}; ++i) {{
+      casadi_int m = st * {nb} + i;
+      out[m] = (out[m] - Fxt[m]) * back + (i < {nu} ? rho * v[m] : 0);
+    }}
+{ms_sides}  return 0;
+}}
+"""
+    return CPiece(body, [fwd, bwd, term], scratch)
 
 
 def _stage_call(fn: str, args: list[str], res: list[str]) -> str:
@@ -127,8 +213,9 @@ def _stage_call(fn: str, args: list[str], res: list[str]) -> str:
 
 
 @dataclass
-class Sweeps:
-    """A preconditioner written in C: its source, the functions it calls, its scratch size."""
+class CPiece:
+    """A piece of the update written in C: its source, the generated functions it calls
+    and the scratch it needs."""
 
     source: str
     calls: list[str]
@@ -145,10 +232,10 @@ def _offsets(pre: ca.Function) -> dict[str, int]:
 
 
 def driver_source(graph: UpdateGraph, k: int, name: str, pre: ca.Function,
-                  product: ca.Function, precond: ca.Function | Sweeps) -> str:
+                  product: ca.Function | CPiece, precond: ca.Function | CPiece) -> str:
     """C source of the driver ``name`` (needs the pieces and ``fdgmres.c`` before it).
 
-    ``precond`` is the generated preconditioner function or a preconditioner in C.
+    ``product`` and ``precond`` are generated functions or pieces written in C.
     """
     n = graph.n
     nx, N = graph.hr.nx, graph.hr.N
@@ -169,10 +256,12 @@ def driver_source(graph: UpdateGraph, k: int, name: str, pre: ca.Function,
     xo = f"{gw} + CG_FDGMRES_WORK({n}, {k})"
     yo = f"{xo} + {n}"
     so = f"{yo} + {k}"
-    sweeps = isinstance(precond, Sweeps)
+    sweeps = isinstance(precond, CPiece)
+    loops = isinstance(product, CPiece)
     sw = f"{so} + {2 * (k + 1) * ns}"  # the C preconditioner's scratch
-    sub = f"{sw} + {precond.scratch if sweeps else 0}"
-    subs = [pre.name(), product.name()] + (
+    pw = f"{sw} + {precond.scratch if sweeps else 0}"  # the C product's scratch
+    sub = f"{pw} + {product.scratch if loops else 0}"
+    subs = [pre.name()] + (product.calls if loops else [product.name()]) + (
         (precond.calls if sweeps else [precond.name()]) if use_prec else [])
 
     def sparsity_block(kind: str, shapes: list[tuple[int, int]]) -> str:
@@ -249,6 +338,19 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_{kind}(casadi_int i) {{
   return {precond.name()}(c->arg, c->res, c->iw, c->w, 0);
 }}
 """
+    if loops:
+        apply_fn = product.source
+    else:
+        apply_fn = f"""static int cg_apply(void* data, casadi_int j, const casadi_real* v,
+                    casadi_real* out) {{
+  cg_data* c = (cg_data*)data;
+{ctx_set}
+  c->arg[{len(ctx_names)}] = v;
+  c->res[0] = out;
+{side_set}
+  return {product.name()}(c->arg, c->res, c->iw, c->w, 0);
+}}
+"""
     n_in, n_out = len(UPDATE_INPUTS), len(UPDATE_OUTPUTS)
     return f"""
 /* ---- the update {name}: pieces generated above, GMRES loop of fdgmres.c ---- */
@@ -263,17 +365,10 @@ typedef struct {{
   const casadi_real* U;
   casadi_real* sides;
   casadi_real* sweep;
+  casadi_real* prod;
 }} cg_data;
 
-static int cg_apply(void* data, casadi_int j, const casadi_real* v, casadi_real* out) {{
-  cg_data* c = (cg_data*)data;
-{ctx_set}
-  c->arg[{len(ctx_names)}] = v;
-  c->res[0] = out;
-{side_set}
-  return {product.name()}(c->arg, c->res, c->iw, c->w, 0);
-}}
-
+{apply_fn}
 {prec_fn}
 CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw,
                                 casadi_real* w, int mem) {{
@@ -299,6 +394,7 @@ CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casa
   c.U = U;
   c.sides = sides;
   c.sweep = w + {sw};
+  c.prod = w + {pw};
   if (cg_fdgmres({n}, {k}, pre + {b_off}, Udot0, cg_apply, {"cg_prec" if use_prec else "0"},
                  &c, x, &resid, y, gw)) return 1;
   if (res[0]) for (i = 0; i < {n}; ++i) res[0][i] = U[i] + Dt * x[i];
