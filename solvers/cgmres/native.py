@@ -204,6 +204,18 @@ def _product_loops(graph: UpdateGraph, pre: ca.Function) -> CPiece:
     return CPiece(body, [fwd, bwd, term], scratch)
 
 
+def _callback(name: str, fn: str, setup: str) -> str:
+    """A GMRES callback ``name`` of ``fdgmres.c`` that calls the generated ``fn`` after
+    the C lines ``setup`` (which set ``c->arg`` and ``c->res``)."""
+    return f"""static int {name}(void* data, casadi_int j, const casadi_real* v,
+                    casadi_real* out) {{
+  cg_data* c = (cg_data*)data;
+{setup}
+  return {fn}(c->arg, c->res, c->iw, c->w, 0);
+}}
+"""
+
+
 def _stage_call(fn: str, args: list[str], res: list[str]) -> str:
     """C lines calling the generated function ``fn`` on the given argument pointers."""
     lines = [f"    c->arg[{i}] = {a};" for i, a in enumerate(args)]
@@ -327,30 +339,18 @@ CASADI_SYMBOL_EXPORT const casadi_int* {name}_sparsity_{kind}(casadi_int i) {{
     elif sweeps:
         prec_fn = precond.source
     else:
-        prec_fn = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
-                   casadi_real* out) {{
-  cg_data* c = (cg_data*)data;
-  (void)j;
+        prec_fn = _callback("cg_prec", precond.name(), f"""  (void)j;
 {fac_set}
   c->arg[{n_fac}] = c->U;
   c->arg[{n_fac + 1}] = v;
-  c->res[0] = out;
-  return {precond.name()}(c->arg, c->res, c->iw, c->w, 0);
-}}
-"""
+  c->res[0] = out;""")
     if loops:
         apply_fn = product.source
     else:
-        apply_fn = f"""static int cg_apply(void* data, casadi_int j, const casadi_real* v,
-                    casadi_real* out) {{
-  cg_data* c = (cg_data*)data;
-{ctx_set}
+        apply_fn = _callback("cg_apply", product.name(), f"""{ctx_set}
   c->arg[{len(ctx_names)}] = v;
   c->res[0] = out;
-{side_set}
-  return {product.name()}(c->arg, c->res, c->iw, c->w, 0);
-}}
-"""
+{side_set}""")
     n_in, n_out = len(UPDATE_INPUTS), len(UPDATE_OUTPUTS)
     return f"""
 /* ---- the update {name}: pieces generated above, GMRES loop of fdgmres.c ---- */
