@@ -44,6 +44,7 @@ import casadi as ca
 
 from mpcbench.ocp import OCP
 from mpcbench.solvers.cgmres.problem import Augmentation
+from mpcbench.solvers.cgmres.replay import stage_function
 from mpcbench.solvers.cgmres.tape import Outsourced, outsource
 
 
@@ -143,20 +144,20 @@ def stage_functions(ocp: OCP, aug: Augmentation, integrator: str = "euler") -> S
         z[nu + nd + j] = ca.if_else(ok, (-m * bi * r1 - ai * di * r2 + ai * m * r3) / det, r3)
     Huu = ca.diag(ca.hessian(H, u)[0])
     return StageFunctions(
-        fwd=ca.Function("cg_fwd", [x, ub, e, p, dtau], [tape.value + e, tape.handed]),
-        bwd=ca.Function("cg_bwd", [lam, x, ub, r, tape.t, p, dtau],
-                        [grad_t[:nx] + r, grad_t[nx:]]),
-        stage=ca.Function("cg_stage", [x, ub, lam, p, dtau], [Hx, Hub]),
-        terminal=ca.Function("cg_terminal", [x, p, dtau], [lamN]),
-        cost=ca.Function("cg_cost", [x, u, p, dtau], [dtau * lfun(x, u, p)]),
-        merit=ca.Function("cg_merit_stage", [x, ub, p, dtau],
-                          [dtau * (lfun(x, u, p) + bar(x) - aug.r_v * ca.sum1(v))]),
-        terminal_merit=ca.Function("cg_merit_terminal", [x, p, dtau],
-                                   [phi(x, p) + dtau * bar(x)]),
-        terminal_cost=ca.Function("cg_phi", [x, p], [phi(x, p)]),
-        dyn=ca.Function("cg_f", [ocp.x, ocp.u, ocp.p], [ocp.f]),
-        hess_diag=ca.Function("cg_hdiag", [x, ub, lam, p, dtau], [Huu]),
-        precond=ca.Function("cg_prec", [a, ub, rr], [ca.vertcat(*z)]),
+        fwd=stage_function("cg_fwd", [x, ub, e, p, dtau], [tape.value + e, tape.handed]),
+        bwd=stage_function("cg_bwd", [lam, x, ub, r, tape.t, p, dtau],
+                           [grad_t[:nx] + r, grad_t[nx:]]),
+        stage=stage_function("cg_stage", [x, ub, lam, p, dtau], [Hx, Hub]),
+        terminal=stage_function("cg_terminal", [x, p, dtau], [lamN]),
+        cost=stage_function("cg_cost", [x, u, p, dtau], [dtau * lfun(x, u, p)]),
+        merit=stage_function("cg_merit_stage", [x, ub, p, dtau],
+                             [dtau * (lfun(x, u, p) + bar(x) - aug.r_v * ca.sum1(v))]),
+        terminal_merit=stage_function("cg_merit_terminal", [x, p, dtau],
+                                      [phi(x, p) + dtau * bar(x)]),
+        terminal_cost=stage_function("cg_phi", [x, p], [phi(x, p)]),
+        dyn=stage_function("cg_f", [ocp.x, ocp.u, ocp.p], [ocp.f]),
+        hess_diag=stage_function("cg_hdiag", [x, ub, lam, p, dtau], [Huu]),
+        precond=stage_function("cg_prec", [a, ub, rr], [ca.vertcat(*z)]),
     )
 
 

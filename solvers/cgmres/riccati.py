@@ -62,6 +62,7 @@ import casadi as ca
 
 from mpcbench.ocp import OCP
 from mpcbench.solvers.cgmres.problem import Augmentation
+from mpcbench.solvers.cgmres.replay import stage_function
 from mpcbench.solvers.cgmres.residual import hamiltonian
 
 
@@ -120,13 +121,13 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     K = -Linv.T @ Wt
     A_sp, B_sp = A.sparsity(), B.sparsity()
     low_u = _lower_indices(nu)
-    factor = ca.Function("ric_factor", [Pn, x, ub, lam, p, dtau, rho],
-                         [_entries(P, low), _nonzeros(A), _nonzeros(B), _entries(Rinv, low_u),
-                          ca.vec(K)])
+    factor = stage_function("ric_factor", [Pn, x, ub, lam, p, dtau, rho],
+                            [_entries(P, low), _nonzeros(A), _nonzeros(B),
+                             _entries(Rinv, low_u), ca.vec(K)])
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
     PN, _ = ca.hessian(phi(x, p) + dtau * bar(x), x)
-    terminal = ca.Function("ric_terminal", [x, p, dtau], [_entries(PN, low)])
+    terminal = stage_function("ric_terminal", [x, p, dtau], [_entries(PN, low)])
 
     # application: vectors r = (r_u, r_v, r_μ) of one stage
     r = ca.SX.sym("r", nb)
@@ -142,8 +143,8 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
         rv, rm = r[nu + j], r[nu + nd + j]
         rt[i] = rt[i] - b[j] * rv / (2 * vs[j]) + mu[j] * b[j] * rm / (2 * vs[j] ** 2)
     q = Bm.T @ sn - rt
-    backward = ca.Function("ric_bwd", [sn, Av, Bv, Rv, Kv, ub, r],
-                           [Am.T @ sn + Km.T @ q, -Rm @ q])
+    backward = stage_function("ric_bwd", [sn, Av, Bv, Rv, Kv, ub, r],
+                              [Am.T @ sn + Km.T @ q, -Rm @ q])
     dx = ca.SX.sym("dx", nx)
     kap = ca.SX.sym("kappa", nu)
     du = Km @ dx + kap
@@ -152,8 +153,8 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
         zv = (r[nu + nd + j] - b[j] * du[i]) / (2 * vs[j])
         z[nu + j] = zv
         z[nu + nd + j] = (r[nu + j] - 2 * mu[j] * zv) / (2 * vs[j])
-    forward = ca.Function("ric_fwd", [dx, Av, Bv, Kv, kap, ub, r],
-                          [Am @ dx + Bm @ du, ca.vertcat(*z)])
+    forward = stage_function("ric_fwd", [dx, Av, Bv, Kv, kap, ub, r],
+                             [Am @ dx + Bm @ du, ca.vertcat(*z)])
     return RiccatiFunctions(factor, terminal, backward, forward)
 
 

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from mpcbench.solvers.cgmres.replay import evaluate, replay
+
 #: the operations handed on, each with its derivative as a function of its value
 HANDED_ON: dict[int, Callable[[ca.SX], ca.SX]] = {
     ca.OP_TANH: lambda t: 1 - t * t,
@@ -64,48 +66,34 @@ def outsource(expr: ca.SX, inputs: list[ca.SX]) -> Outsourced:
     """Rebuild ``expr`` (a function of the symbols ``inputs``) with its operations of
     :data:`HANDED_ON` whose arguments depend on no other such operation as symbols.
 
-    The expression is replayed instruction by instruction from its SX function. An
-    operation the replay does not know (a call of an external function) raises
-    ``NotImplementedError``: the caller then uses the expression as it is.
+    The expression is replayed instruction by instruction from its SX function
+    (:func:`.replay.replay`). An operation the replay does not know (a call of an
+    external function) raises ``NotImplementedError``: the caller then uses the
+    expression as it is.
     """
     fun = ca.Function("outsourced", inputs, [expr])
-    with_t: list[ca.SX | None] = [None] * fun.sz_w()
-    plain: list[ca.SX | None] = [None] * fun.sz_w()
-    replaced: list[bool] = [False] * fun.sz_w()  # does the work value depend on a symbol
-    out = [(ca.SX(0), ca.SX(0))] * fun.nnz_out(0)
     syms, handed, args, slopes = [], [], [], []
-    for k in range(fun.n_instructions()):
-        op, i, o = fun.instruction_id(k), fun.instruction_input(k), fun.instruction_output(k)
-        if op == ca.OP_INPUT:
-            with_t[o[0]] = plain[o[0]] = inputs[i[0]].nz[i[1]]
-            replaced[o[0]] = False
-        elif op == ca.OP_OUTPUT:
-            out[o[1]] = (with_t[i[0]], plain[i[0]])
-        elif op == ca.OP_CONST:
-            with_t[o[0]] = plain[o[0]] = ca.SX(fun.instruction_constant(k))
-            replaced[o[0]] = False
-        elif len(i) == 1:
-            a_t, a = with_t[i[0]], plain[i[0]]
-            value = ca.SX.unary(op, a)
-            if op in HANDED_ON and not replaced[i[0]]:
-                sym = ca.SX.sym(f"t{len(syms)}")
-                syms.append(sym)
-                handed.append(value)
-                args.append(a)
-                slopes.append(HANDED_ON[op](sym))
-                with_t[o[0]], replaced[o[0]] = sym, True
-            else:
-                with_t[o[0]], replaced[o[0]] = ca.SX.unary(op, a_t), replaced[i[0]]
-            plain[o[0]] = value
-        elif len(i) == 2:
-            with_t[o[0]] = ca.SX.binary(op, with_t[i[0]], with_t[i[1]])
-            plain[o[0]] = ca.SX.binary(op, plain[i[0]], plain[i[1]])
-            replaced[o[0]] = replaced[i[0]] or replaced[i[1]]
-        else:
-            raise NotImplementedError(f"operation {op} cannot be replayed")
+
+    def lift(x: ca.SX) -> tuple[ca.SX, ca.SX, bool]:
+        return x, x, False  # (with symbols, as it was, depends on a symbol)
+
+    def apply(k: int, op: int, operands: list[tuple[ca.SX, ca.SX, bool]]
+              ) -> tuple[ca.SX, ca.SX, bool]:
+        value = evaluate(op, [plain for _, plain, _ in operands])
+        if op in HANDED_ON and not operands[0][2]:
+            sym = ca.SX.sym(f"t{len(syms)}")
+            syms.append(sym)
+            handed.append(value)
+            args.append(operands[0][1])
+            slopes.append(HANDED_ON[op](sym))
+            return sym, value, True
+        return (evaluate(op, [with_t for with_t, _, _ in operands]), value,
+                any(dep for _, _, dep in operands))
+
+    (out,) = replay(fun, inputs, lift, apply)
     sp = fun.sparsity_out(0)
-    expr_t = ca.SX(sp, ca.vertcat(*[e[0] for e in out])) if out else ca.SX(sp)
-    value = ca.SX(sp, ca.vertcat(*[e[1] for e in out])) if out else ca.SX(sp)
+    expr_t = ca.SX(sp, _column([e[0] for e in out]))
+    value = ca.SX(sp, _column([e[1] for e in out]))
     return Outsourced(expr_t, value, _column(syms), _column(handed), _column(args),
                       _column(slopes))
 
