@@ -131,7 +131,7 @@ def test_riccati_preconditioner_inverts_the_newton_matrix(problem, nlp, rho):
     _, Xn, Lam = hr.condensed(Um, xs, zero, zero, ca.MX(0, 1), kn.ocp.dt)
     factors = pc.factorise(ca.horzcat(xs, Xn[:, : kn.N - 1]), Um, Lam, Xn[:, kn.N - 1],
                            ca.MX(0, 1), kn.ocp.dt, rho)
-    apply = ca.Function("apply", [Um, xs, r], [pc.apply(factors, Um, r)])
+    apply = ca.Function("apply", [Um, xs, r], [pc.apply(factors, r)])
     Mmat = np.column_stack([np.asarray(apply(Ub, x0, e)).ravel() for e in np.eye(n)])
     Pu = np.diag((np.arange(n) % kn.nb < kn.nu).astype(float))
     np.testing.assert_allclose(Mmat @ (J + rho * Pu), np.eye(n), atol=1e-5)

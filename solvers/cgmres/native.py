@@ -81,22 +81,22 @@ def _dense_pattern(shape: tuple[int, int]) -> str:
 def _riccati_sweeps(graph: UpdateGraph, pre: ca.Function, rf: RiccatiFunctions) -> CPiece:
     """The C preconditioner: backward then forward sweep, one stage function call per stage.
 
-    The factors ``[A, B, R̄⁻¹, K]`` are stored in the recursion's (reversed) stage order
+    The factors ``[A, B, R̄⁻¹, K, C]`` are stored in the recursion's (reversed) stage order
     (:meth:`.riccati.RiccatiPreconditioner.factorise`); the loops index them so.
     """
     nx, N, nb = graph.hr.nx, graph.hr.N, graph.nb
     nu = rf.backward.nnz_out(1)
     names = [pre.name_out(i) for i in range(pre.n_out())]
     first = names.index("factor0")
-    size = [pre.size1_out(first + i) for i in range(4)]  # per stage
+    size = [pre.size1_out(first + i) for i in range(5)]  # per stage
     offs = _offsets(pre)
-    fa, fb, fr, fk = (offs[f"factor{i}"] for i in range(4))
+    fa, fb, fr, fk, fc = (offs[f"factor{i}"] for i in range(5))
     bwd, fwd = rf.backward.name(), rf.forward.name()
     A, B = f"c->pre + {fa} + r * {size[0]}", f"c->pre + {fb} + r * {size[1]}"
     Ri, K = f"c->pre + {fr} + r * {size[2]}", f"c->pre + {fk} + r * {size[3]}"
-    Ust, vst = f"c->U + st * {nb}", f"v + st * {nb}"
-    backward = _stage_call(bwd, ["s", A, B, Ri, K, Ust, vst], ["s1", f"kap + st * {nu}"])
-    forward = _stage_call(fwd, ["s", A, B, K, f"kap + st * {nu}", Ust, vst],
+    C, vst = f"c->pre + {fc} + r * {size[4]}", f"v + st * {nb}"
+    backward = _stage_call(bwd, ["s", A, B, Ri, K, C, vst], ["s1", f"kap + st * {nu}"])
+    forward = _stage_call(fwd, ["s", A, B, K, f"kap + st * {nu}", C, vst],
                           ["s1", f"out + st * {nb}"])
     body = f"""static int cg_prec(void* data, casadi_int j, const casadi_real* v,
                    casadi_real* out) {{

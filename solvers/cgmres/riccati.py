@@ -72,13 +72,15 @@ class RiccatiFunctions:
 
     Matrices travel as column-major vectors so that ``mapaccum`` stacks stages
     as columns: ``P`` and ``R̄⁻¹`` as their lower triangles, ``A`` and ``B`` as
-    their structural nonzeros.
+    their structural nonzeros. ``C`` holds the dummies' elimination coefficients
+    ``b/(2v), μb/(2v²), 1/(2v), μ/v``, computed once per factorisation, so that the
+    sweeps neither divide nor read ``ū``.
     """
 
-    factor: ca.Function  # (P', x, ū, λ', p, Δτ, ρ) -> (P, A, B, R̄⁻¹, K)
+    factor: ca.Function  # (P', x, ū, λ', p, Δτ, ρ) -> (P, A, B, R̄⁻¹, K, C)
     terminal: ca.Function  # (x_N, p, Δτ) -> P_N
-    backward: ca.Function  # (s', A, B, R̄⁻¹, K, ū, r) -> (s, κ)
-    forward: ca.Function  # (δx, A, B, K, κ, ū, r) -> (δx', z)
+    backward: ca.Function  # (s', A, B, R̄⁻¹, K, C, r) -> (s, κ)
+    forward: ca.Function  # (δx, A, B, K, κ, C, r) -> (δx', z)
 
 
 def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
@@ -121,9 +123,15 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     K = -Linv.T @ Wt
     A_sp, B_sp = A.sparsity(), B.sparsity()
     low_u = _lower_indices(nu)
+    # the dummies' elimination coefficients b/(2v), μb/(2v²), 1/(2v), μ/v (module docstring)
+    coef = [ca.vertcat(*[b[j] / (2 * vs[j]) for j in range(nd)]),
+            ca.vertcat(*[mu[j] * b[j] / (2 * vs[j] ** 2) for j in range(nd)]),
+            ca.vertcat(*[1 / (2 * vs[j]) for j in range(nd)]),
+            ca.vertcat(*[mu[j] / vs[j] for j in range(nd)])]
     factor = stage_function("ric_factor", [Pn, x, ub, lam, p, dtau, rho],
                             [_entries(P, low), _nonzeros(A), _nonzeros(B),
-                             _entries(Rinv, low_u), ca.vec(K)])
+                             _entries(Rinv, low_u), ca.vec(K),
+                             ca.densify(ca.vertcat(*coef)) if nd else ca.SX(0, 1)])
     phi = ca.Function("phi", [ocp.x, ocp.p], [ocp.l_terminal])
     bar = ca.Function("bar", [ocp.x], [aug.state_barrier(ocp, ocp.x)])
     PN, _ = ca.hessian(phi(x, p) + dtau * bar(x), x)
@@ -136,24 +144,25 @@ def riccati_functions(ocp: OCP, aug: Augmentation, integrator: str,
     # the sweeps then cost O(nnz) instead of O(n_x²) for them
     Av, Bv = ca.SX.sym("A", A_sp.nnz()), ca.SX.sym("B", B_sp.nnz())
     Rv, Kv = ca.SX.sym("Rinv", len(low_u)), ca.SX.sym("K", nu * nx)
+    Cv = ca.SX.sym("C", 4 * nd)
+    c1, c2, c3, c4 = (Cv[m * nd:(m + 1) * nd] for m in range(4))
     Am, Bm = ca.SX(A_sp, Av), ca.SX(B_sp, Bv)
     Rm, Km = _symmetric(Rv, nu), ca.reshape(Kv, nu, nx)
     rt = r[:nu]
     for j, i in enumerate(idx):  # eliminate (δv, δμ): reduced right-hand side r̃
-        rv, rm = r[nu + j], r[nu + nd + j]
-        rt[i] = rt[i] - b[j] * rv / (2 * vs[j]) + mu[j] * b[j] * rm / (2 * vs[j] ** 2)
+        rt[i] = rt[i] - c1[j] * r[nu + j] + c2[j] * r[nu + nd + j]
     q = Bm.T @ sn - rt
-    backward = stage_function("ric_bwd", [sn, Av, Bv, Rv, Kv, ub, r],
+    backward = stage_function("ric_bwd", [sn, Av, Bv, Rv, Kv, Cv, r],
                               [Am.T @ sn + Km.T @ q, -Rm @ q])
     dx = ca.SX.sym("dx", nx)
     kap = ca.SX.sym("kappa", nu)
     du = Km @ dx + kap
     z = [du[i] for i in range(nu)] + [ca.SX(0)] * (2 * nd)
     for j, i in enumerate(idx):  # recover (δv, δμ) from δu
-        zv = (r[nu + nd + j] - b[j] * du[i]) / (2 * vs[j])
+        zv = c3[j] * r[nu + nd + j] - c1[j] * du[i]
         z[nu + j] = zv
-        z[nu + nd + j] = (r[nu + j] - 2 * mu[j] * zv) / (2 * vs[j])
-    forward = stage_function("ric_fwd", [dx, Av, Bv, Kv, kap, ub, r],
+        z[nu + nd + j] = c3[j] * r[nu + j] - c4[j] * zv
+    forward = stage_function("ric_fwd", [dx, Av, Bv, Kv, kap, Cv, r],
                              [Am @ dx + Bm @ du, ca.vertcat(*z)])
     return RiccatiFunctions(factor, terminal, backward, forward)
 
@@ -243,20 +252,20 @@ class RiccatiPreconditioner:
         ``rho`` shifts every ``R̄`` by ``ρ I``: the factors then invert ``J + ρ P_u``
         (the Levenberg–Marquardt matrix of the physical inputs, module docstring).
 
-        ``[A, B, R̄⁻¹, K]``, one column per stage in the order the recursion meets
+        ``[A, B, R̄⁻¹, K, C]``, one column per stage in the order the recursion meets
         them (reversed: column ``r`` is stage ``N - 1 - r``).
         """
         rev = self._rev
         PN = self.rf.terminal(xN, p, dtau)
-        _, A, B, Ri, K = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau, rho)
-        return [A, B, Ri, K]
+        _, A, B, Ri, K, C = self._factor(PN, Xs[:, rev], U[:, rev], Lam[:, rev], p, dtau, rho)
+        return [A, B, Ri, K, C]
 
-    def apply(self, factors: list[ca.MX], U: ca.MX, r: ca.MX) -> ca.MX:
+    def apply(self, factors: list[ca.MX], r: ca.MX) -> ca.MX:
         """``M r`` for ``r`` an ``(n_ū N) × 1`` vector (stage-major like ``vec(U)``)."""
         rev = self._rev
-        A, B, Ri, K = factors
+        A, B, Ri, K, C = factors
         Rm = ca.reshape(r, self.nb, self.N)
-        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), A, B, Ri, K, U[:, rev], Rm[:, rev])
+        _, kap = self._bwd(ca.MX.zeros(self.nx, 1), A, B, Ri, K, C, Rm[:, rev])
         _, z = self._fwd(ca.MX.zeros(self.nx, 1), A[:, rev], B[:, rev], K[:, rev],
-                         kap[:, rev], U, Rm)
+                         kap[:, rev], C[:, rev], Rm)
         return ca.reshape(z, self.nb * self.N, 1)

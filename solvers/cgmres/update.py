@@ -203,7 +203,7 @@ class UpdateGraph:
     def precond(self, factors: list[ca.MX], U: ca.MX, v: ca.MX) -> ca.MX:
         """``M v`` for the factors of :attr:`factors` (``v`` itself without a preconditioner)."""
         if self.precondition == "riccati":
-            return self._ric.apply(factors, U, v)
+            return self._ric.apply(factors, v)
         if self.precondition == "block":
             N = self.hr.N
             z = self.hr.sf.precond.map(N)(factors[0], U, ca.reshape(v, self.nb, N))
