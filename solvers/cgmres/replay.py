@@ -23,13 +23,14 @@ import casadi as ca
 V = TypeVar("V")
 
 
-def replay(fun: ca.Function, inputs: list[ca.SX], lift: Callable[[ca.SX], V],
+def replay(fun: ca.Function, inputs: list[ca.SX], lift: Callable[[int, ca.SX], V],
            apply: Callable[[int, int, list[V]], V]) -> list[list[V]]:
     """Run the algorithm of the SX function ``fun`` on ``inputs``.
 
-    Input nonzeros and constants go through ``lift``; every operation ``k`` (CasADi
-    operation code ``op``) through ``apply(k, op, operands)``. Returns the nonzeros of
-    each output. An operation that is neither unary nor binary (a call of an external
+    The input nonzero or constant of instruction ``k`` goes through ``lift(k, value)``;
+    every operation ``k`` (CasADi operation code ``op``) through ``apply(k, op,
+    operands)``. Returns the nonzeros of each output (an output nonzero no instruction
+    writes is ``lift(-1, 0)``). An operation that is neither unary nor binary (a call of an external
     function) raises ``NotImplementedError``.
     """
     work: list[V | None] = [None] * fun.sz_w()
@@ -37,16 +38,16 @@ def replay(fun: ca.Function, inputs: list[ca.SX], lift: Callable[[ca.SX], V],
     for k in range(fun.n_instructions()):
         op, i, o = fun.instruction_id(k), fun.instruction_input(k), fun.instruction_output(k)
         if op == ca.OP_INPUT:
-            work[o[0]] = lift(inputs[i[0]].nz[i[1]])
+            work[o[0]] = lift(k, inputs[i[0]].nz[i[1]])
         elif op == ca.OP_OUTPUT:
             outs[o[0]][o[1]] = work[i[0]]
         elif op == ca.OP_CONST:
-            work[o[0]] = lift(ca.SX(fun.instruction_constant(k)))
+            work[o[0]] = lift(k, ca.SX(fun.instruction_constant(k)))
         elif len(i) in (1, 2):
             work[o[0]] = apply(k, op, [work[j] for j in i])
         else:
             raise NotImplementedError(f"operation {op} cannot be replayed")
-    zero = lift(ca.SX(0))
+    zero = lift(-1, ca.SX(0))
     return [[zero if v is None else v for v in out] for out in outs]
 
 
@@ -74,8 +75,8 @@ def stage_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX]) -> ca.F
         return fun
     reciprocal: dict[int, ca.SX] = {}
 
-    def lift(x: ca.SX) -> tuple[ca.SX, int]:
-        return x, -1
+    def lift(k: int, x: ca.SX) -> tuple[ca.SX, int]:
+        return x, k
 
     def apply(k: int, op: int, operands: list[tuple[ca.SX, int]]) -> tuple[ca.SX, int]:
         if op == ca.OP_DIV and operands[1][1] in shared:

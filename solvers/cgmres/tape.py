@@ -74,7 +74,7 @@ def outsource(expr: ca.SX, inputs: list[ca.SX]) -> Outsourced:
     fun = ca.Function("outsourced", inputs, [expr])
     syms, handed, args, slopes = [], [], [], []
 
-    def lift(x: ca.SX) -> tuple[ca.SX, ca.SX, bool]:
+    def lift(k: int, x: ca.SX) -> tuple[ca.SX, ca.SX, bool]:
         return x, x, False  # (with symbols, as it was, depends on a symbol)
 
     def apply(k: int, op: int, operands: list[tuple[ca.SX, ca.SX, bool]]
