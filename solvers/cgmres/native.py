@@ -176,11 +176,10 @@ def _product_loops(graph: UpdateGraph, pre: ca.Function) -> CPiece:
   const casadi_real *xh = {ctx['xh']}, *dt = {ctx['dtau_h']}, *Fxt = {ctx['Fxt']};
 {ms_decl}  casadi_real h = c->pre[{offs['ctx_h']}], rho = c->pre[{offs['ctx_rho']}];
   casadi_real *Ub = c->prod, *X = Ub + {n}, *T = X + {nx * N}, *l0 = T + {nt * N};
-  casadi_real *l1 = l0 + {nx}, *L = l1 + {nx}, *tmp, nv = 0, scale, step, back;
+  casadi_real *l1 = l0 + {nx}, *L = l1 + {nx}, *tmp, nv, scale, step, back;
   casadi_int i, st;
   (void)L;
-  for (i = 0; i < {n}; ++i) nv += v[i] * v[i];
-  nv = sqrt(nv);
+  nv = sqrt(cg_dot({n}, v, v)); /* fdgmres.c's vectorised dot product */
   scale = nv > 1e-300 ? nv : 1;
   step = h / scale;
   for (i = 0; i < {n}; ++i) Ub[i] = c->U[i] + step * v[i];
