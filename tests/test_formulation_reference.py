@@ -4,12 +4,15 @@
 three plant and estimator steps and short closed-loop traces of each formulation as
 ``tests/data/make_formulation_reference.py`` made them (its docstring says how and
 when to regenerate). A change of how the formulations are put together must leave
-all of them exactly as they are.
+all of them exactly as they are. The traces run an iterative QP solver whose last bits
+depend on the library versions and the CPU: they are compared where the stored
+environment is this one, and skipped, saying what differs, elsewhere.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +43,16 @@ def rebuilt():
     return MAKER.reference()
 
 
+def _case(key: str) -> str | None:
+    return key.split("/")[0] if "/" in key else None
+
+
+def _is_trace(key: str) -> bool:
+    return key.split("/")[-1].startswith("trace")
+
+
 def test_the_reference_covers_every_case_and_trace(stored):
-    cases = {k.split("/")[0] for k in stored}
+    cases = {_case(k) for k in stored} - {None}
     assert cases == set(MAKER.CASES)
     assert {k.split("/")[0] for k in stored if k.endswith("/trace")} == set(MAKER.TRACED)
     for case in MAKER.TRACED:  # a trace that stopped early or failed would prove little
@@ -58,10 +69,7 @@ def _stored_columns(case: str, stored: dict, rebuilt: dict) -> np.ndarray:
     return rebuilt[f"{case}/trace"][:, [names.index(c) for c in stored[f"{case}/trace_columns"]]]
 
 
-@pytest.mark.parametrize("case", list(MAKER.CASES))
-def test_numbers_are_bit_identical_to_the_reference(case, stored, rebuilt):
-    keys = sorted(k for k in stored if k.split("/")[0] == case)
-    assert keys == sorted(k for k in rebuilt if k.split("/")[0] == case)
+def _compare(keys: list[str], case: str, stored: dict, rebuilt: dict) -> None:
     for key in keys:
         want, got = stored[key], rebuilt[key]
         if key == f"{case}/trace_columns":
@@ -74,3 +82,40 @@ def test_numbers_are_bit_identical_to_the_reference(case, stored, rebuilt):
         else:
             assert np.array_equal(want, got, equal_nan=True), (
                 f"{key}: max |difference| {np.nanmax(np.abs(want - got)):.3g}")
+
+
+@pytest.mark.parametrize("case", list(MAKER.CASES))
+def test_numbers_are_bit_identical_to_the_reference(case, stored, rebuilt):
+    keys = sorted(k for k in stored if _case(k) == case)
+    assert keys == sorted(k for k in rebuilt if _case(k) == case)
+    _compare([k for k in keys if not _is_trace(k)], case, stored, rebuilt)
+
+
+def _environment_difference(stored: dict) -> str:
+    """What differs between the stored traces' environment and this one ('' if nothing)."""
+    if "environment" not in stored:
+        return "the reference does not say which environment made its traces"
+    want, got = json.loads(str(stored["environment"])), json.loads(MAKER.environment())
+    return "; ".join(f"{key}: stored {want.get(key)}, here {got.get(key)}"
+                     for key in sorted(set(want) | set(got)) if want.get(key) != got.get(key))
+
+
+@pytest.mark.parametrize("case", list(MAKER.TRACED))
+def test_traces_are_bit_identical_to_the_reference(case, stored, rebuilt):
+    difference = _environment_difference(stored)
+    if difference:
+        pytest.skip(f"the stored traces come from another numerical environment ({difference}):"
+                    " regenerate them as tests/data/make_formulation_reference.py says, from a"
+                    " commit whose traces are known good")
+    keys = sorted(k for k in stored if _case(k) == case and _is_trace(k))
+    assert keys, f"{case}: no stored trace"
+    _compare(keys, case, stored, rebuilt)
+
+
+def test_the_environment_difference_names_what_changed(stored):
+    here = json.loads(MAKER.environment())
+    other = dict(here, libraries={**here["libraries"], "osqp": "0.0-not-this"})
+    assert _environment_difference({"environment": json.dumps(other)}) == (
+        f"libraries: stored {other['libraries']}, here {here['libraries']}")
+    assert _environment_difference({"environment": MAKER.environment()}) == ""
+    assert "does not say" in _environment_difference({})

@@ -10,7 +10,12 @@ Writes one ``.npz`` of
   and the plant's true values (keys ``<case>/estimate``, ``<case>/plant``);
 * closed-loop traces of a few scenarios with a deterministic backend on the
   virtual machine (no C compiler involved), every numeric column but the timings
-  (keys ``<case>/trace``, with the column names in ``<case>/trace_columns``).
+  (keys ``<case>/trace``, with the column names in ``<case>/trace_columns``);
+* the numerical environment the traces were made in (key ``environment``,
+  :func:`environment`): the expressions and the plant and estimator steps are the same
+  bits on any machine, but the traces run an iterative QP solver whose last bits (and
+  so, after a few dozen closed-loop steps, its iteration counts and the robots' paths)
+  depend on the library versions and on the vector instructions the CPU offers.
 
 ``tests/test_formulation_reference.py`` rebuilds the same numbers from the code
 under test and asserts they are bit for bit the stored ones. To regenerate (only
@@ -26,6 +31,9 @@ when a change of the numbers is intended), from the root of the tree::
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
+import json
+import platform
 import zlib
 from typing import Any
 
@@ -128,6 +136,26 @@ def trace(prob, steps: int) -> dict[str, np.ndarray]:
             "trace_status": frame["status"].to_numpy(dtype=str)}
 
 
+#: the libraries whose versions decide the traces' last bits
+TRACE_LIBRARIES = ("casadi", "numpy", "scipy", "osqp", "qdldl")
+
+
+def environment() -> str:
+    """The numerical environment the traces depend on, as JSON: library versions, the
+    machine and the CPU features NumPy dispatches its loops on."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    versions = {}
+    for name in TRACE_LIBRARIES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return json.dumps({"libraries": versions, "machine": platform.machine(),
+                       "cpu_features": sorted(k for k, on in __cpu_features__.items() if on)},
+                      sort_keys=True)
+
+
 def reference(steps: int = STEPS, horizon: int = HORIZON, traced=TRACED
               ) -> dict[str, np.ndarray]:
     """Every stored array, by key."""
@@ -139,6 +167,7 @@ def reference(steps: int = STEPS, horizon: int = HORIZON, traced=TRACED
         if case in traced:
             parts.update(trace(problem(case, horizon), steps))
         out.update({f"{case}/{k}": v for k, v in parts.items()})
+    out["environment"] = np.array(environment())
     return out
 
 
