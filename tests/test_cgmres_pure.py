@@ -77,6 +77,44 @@ def test_merit_is_the_augmented_cost_and_F_its_gradient(problem, nlp):
     np.testing.assert_allclose(G[: kn.nu].T, fd, rtol=1e-5, atol=1e-8)
 
 
+def test_an_input_a_hair_from_its_bound_is_set_from_its_dummy(problem, nlp):
+    """Within ``NEAR`` of a bound ``condense`` keeps the given dummy and puts the input
+    on ``c(u, v) = 0``: the ``v``, ``μ`` rows still vanish and the input's ``F`` row is a
+    smooth function of the dummy (its derivative that of the ``μ`` term in closed form),
+    where ``u_max - u`` alone would resolve ``v`` to a few digits only. Far from the
+    bounds the dummy follows the input as before."""
+    from mpcbench.solvers.cgmres.continuation import NEAR
+
+    s = _solver(nlp)
+    kn = s.kernel
+    x0, p, t = _x0(problem), kn.ocp.p_default, 0.0
+    U = _interior_inputs(kn, np.random.default_rng(5))
+    Ub = kn.condense(np.vstack([U.T, np.zeros((2 * kn.nd, kn.N))]), t)
+    j = list(kn.aug.bounded_u)[0]
+    lo, hi = kn.ocp.u_lb[j], kn.ocp.u_ub[j]
+    width = hi - lo
+    far = Ub.copy()
+    far[kn.nu, 1] = 0.5 * far[kn.nu, 1]  # a dummy off its manifold, far from a bound
+    assert kn.condense(far, t)[kn.nu, 1] == Ub[kn.nu, 1]
+
+    def pushed(v):
+        W = Ub.copy()
+        W[j, 0], W[kn.nu, 0] = hi - 1e-13 * width, v
+        return kn.condense(W, t)
+
+    v = 1e-6 * width  # gap v²/width = 1e-12 of the range
+    W = pushed(v)
+    assert W[kn.nu, 0] == v and hi - W[j, 0] < NEAR * width
+    assert (W[j, 0] - lo) * (hi - W[j, 0]) == pytest.approx(v**2, rel=1e-3)
+    G = kn.residual_parts({"U": W, "X": None, "Lam": None, "t": t}, x0, p)[4]
+    assert np.max(np.abs(G[kn.nu:])) <= 1e-10
+    h = 1e-6
+    Gp, Gm = (kn.residual_parts({"U": pushed(v * (1 + e)), "X": None, "Lam": None, "t": t},
+                                x0, p)[4][j, 0] for e in (h, -h))
+    mu_term = -kn.dtau(t) * kn.opts.r_v * (2 * W[j, 0] - lo - hi) / (2 * v**2)
+    assert (Gp - Gm) / (2 * h * v) == pytest.approx(mu_term, rel=1e-3)
+
+
 @pytest.mark.parametrize(("variant", "products"), [("single-pure", "exact"),
                                                    ("multiple-pure", "exact"),
                                                    ("single-pure", "difference")])

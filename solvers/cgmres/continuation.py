@@ -29,6 +29,11 @@ from mpcbench.transcription import Transcription
 #: relative distance to its bounds below which :meth:`Continuation.condense` does not let
 #: a bounded input come (about a hundred units in the last place of a bound of order 1)
 INSIDE = 1e-14
+#: relative distance to its nearer bound below which :meth:`Continuation.condense` sets a
+#: bounded input from its dummy instead of the dummy from the input: there ``u_max - u``
+#: keeps too few digits for ``v`` and ``μ``, and so ``F``, to be resolved (at ``1e-12``
+#: of a gate's range, one unit in the last place of ``u`` moves ``v`` by 3e-4 of itself)
+NEAR = 1e-8
 
 
 class Continuation:
@@ -119,15 +124,30 @@ class Continuation:
         under a strong push the optimum of the ``-r_v sqrt`` term lies within
         ``(Δτ r_v)² (u_max - u_min) / (4 g²)`` of the bound (``g`` the rest of the
         gradient), 3e-11 for a gate pushed with ``g = 20``, so the floor must be
-        close to the rounding level.
+        close to the rounding level. Within :data:`NEAR` of a bound the given dummy
+        (the Newton step's) is kept and the input put on ``c(u, v) = 0`` from it:
+        there ``u_max - u`` has lost the digits ``v`` needs, and a hard-pushed gate's
+        ``‖F‖`` would stall at its rounding level, 0.1–2 for a push of several hundred
+        (the dummy form's ``F`` rows keep theirs).
         """
         idx = list(self.aug.bounded_u)
         if not idx:
             return U
         lo, hi = self.ocp.u_lb[idx][:, None], self.ocp.u_ub[idx][:, None]
+        width = hi - lo
         U = U.copy()
-        u = np.clip(U[idx], lo + INSIDE * (hi - lo), hi - INSIDE * (hi - lo))
+        u = np.clip(U[idx], lo + INSIDE * width, hi - INSIDE * width)
         v = np.sqrt((u - lo) * (hi - u))
+        given = U[self.nu:self.nu + self.nd]
+        with np.errstate(invalid="ignore"):
+            near = ((np.minimum(u - lo, hi - u) < NEAR * width) & (given > 0)
+                    & (given < np.sqrt(NEAR) * width))
+        if np.any(near):  # the input from its dummy: (u - lo)(hi - u) = v², to first order
+            gap = given**2 / width
+            gap = given**2 / (width - gap)
+            from_dummy = np.where(hi - u < u - lo, hi - gap, lo + gap)
+            u = np.where(near, from_dummy, u)
+            v = np.where(near, given, v)
         U[idx] = u
         U[self.nu:self.nu + self.nd] = v
         U[self.nu + self.nd:] = self.dtau(t) * self.opts.r_v / (2 * v)

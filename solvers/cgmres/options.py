@@ -24,7 +24,7 @@ def _never(value: Any) -> Any:
 #: ``preset`` win)
 PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "condensed",
                         "merit": "cost", "boundary_rule": "clip", "lm_shift": 1e-3,
-                        "products": "exact", "newton_iter": 500}
+                        "lm_max": 1e6, "products": "exact", "newton_iter": 500}
 
 
 class CgmresOptions(BackendOptions):
@@ -35,7 +35,8 @@ class CgmresOptions(BackendOptions):
     continuation and re-solves whenever the corrected ``‖F‖`` stays above
     ``reinit_tol``. ``pure``: no other solver at all — initialisation by
     Newton–GMRES, no re-solve, and a corrector that is a descent method (condensed
-    saturation, cost merit, clipped steps, Levenberg–Marquardt shift ``1e-3``, exact
+    saturation, cost merit, clipped steps, Levenberg–Marquardt shift from ``1e-3`` up
+    to ``1e6``, exact
     GMRES products, up to 500 updates per call: :data:`PURE`); options given beside
     it override these. The variants
     ``cgmres:single-pure`` and ``cgmres:multiple-pure`` select it."""
