@@ -212,3 +212,20 @@ def test_long_pure_closed_loop_1S():
     seen = pools_visited(problem.metrics, trace, names, points, 1.0)
     seen_ref = pools_visited(problem.metrics, ref, names, points, 1.0)
     assert sum(seen) >= sum(seen_ref)
+
+
+def test_the_pure_corrector_holds_a_hard_pushed_gate_without_diverging():
+    """2D ``1SA``, binding regime, seed 3: at t = 83 s the line search needs a
+    Levenberg–Marquardt shift above 1e4, and at t = 92–94 s a gate pushed with a
+    gradient of several hundred sits 2e-14 below its bound, where the flow alone does
+    not resolve ``F`` (``docs/cgmres.md``). Before ``lm_max = 1e6`` and the dummy-based
+    condensation near the bounds this run diverged from step 83 (with ``lm_max = 1e4``
+    from step 94) and never recovered."""
+    problem = registry.formulation("canal", network="2d",
+                                   settings={"regime": "binding"}).build("1SA")
+    nlp = Transcription(problem.solver_ocp)
+    trace = run_closed_loop(problem, _solver(nlp), nlp, seed=3, steps=100)
+    F = trace["extra_F_norm"].to_numpy()
+    assert set(trace["status"].astype(str)) == {"success"}
+    assert F.max() <= F_MAX_GOAL and np.median(F) <= F_MEDIAN_GOAL
+    assert assisted_metrics(trace)["assisted_steps"] == 0
