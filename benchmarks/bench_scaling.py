@@ -67,7 +67,7 @@ from mpcbench.transcription import Transcription
 #: every backend, with the options the studies use for it
 SOLVERS: dict[str, dict] = {
     "casadi:ipopt": {}, "casadi:fatrop": {}, "sqp:osqp": {"preset": "mpc"},
-    "sqp-rti:osqp": {"preset": "mpc"}, "cgmres:single": {},
+    "sqp-rti:osqp": {"preset": "mpc"}, "sqp-rti:hpipm": {"preset": "mpc"}, "cgmres:single": {},
     "convex-qp:clarabel": {"mode": "rti"},
 }
 
