@@ -46,13 +46,19 @@ DASK_RETRIES = 1
 _WORKER_CACHE: dict[tuple[str, str], tuple[Any, Any, Transcription]] = {}
 
 
-def provenance() -> dict[str, Any]:
-    """Machine and package versions stored with every run."""
+def package_versions(names: tuple[str, ...]) -> dict[str, str]:
+    """The installed version of each of ``names`` (those not installed left out)."""
     pkgs = {}
-    for name in ("mpcbench", "casadi", "numpy", "scipy", "osqp", "clarabel", "qpsolvers",
-                 "cvxpy"):
+    for name in names:
         with contextlib.suppress(PackageNotFoundError):
             pkgs[name] = version(name)
+    return pkgs
+
+
+def provenance() -> dict[str, Any]:
+    """Machine and package versions stored with every run."""
+    pkgs = package_versions(("mpcbench", "casadi", "numpy", "scipy", "osqp", "clarabel",
+                             "qpsolvers", "cvxpy"))
     return {"python": platform.python_version(), "machine": platform.machine(),
             "processor": platform.processor(), "cpus": os.cpu_count(),
             "system": platform.platform(), "packages": pkgs}

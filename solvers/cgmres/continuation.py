@@ -48,6 +48,11 @@ class Continuation:
         self.aug = Augmentation.of(ocp, opts.r_v, opts.gamma_x, opts.state_margin,
                                    opts.barrier_delta)
         self.nd = self.aug.n_dummy
+        # the bounded inputs' rows and boxes, as condense needs them on every trial step
+        self._bounded = list(self.aug.bounded_u)
+        self._lo = ocp.u_lb[self._bounded][:, None]
+        self._hi = ocp.u_ub[self._bounded][:, None]
+        self._width = self._hi - self._lo
         self.nb = self.nu + 2 * self.nd
         self.Dt = opts.sampling_time or ocp.dt
         self.zeta = opts.zeta if opts.zeta is not None else 1.0 / self.Dt
@@ -130,20 +135,19 @@ class Continuation:
         ``‖F‖`` would stall at its rounding level, 0.1–2 for a push of several hundred
         (the dummy form's ``F`` rows keep theirs).
         """
-        idx = list(self.aug.bounded_u)
+        idx = self._bounded
         if not idx:
             return U
-        lo, hi = self.ocp.u_lb[idx][:, None], self.ocp.u_ub[idx][:, None]
-        width = hi - lo
+        lo, hi, width = self._lo, self._hi, self._width
         U = U.copy()
         u = np.clip(U[idx], lo + INSIDE * width, hi - INSIDE * width)
         v = np.sqrt((u - lo) * (hi - u))
         given = U[self.nu:self.nu + self.nd]
         with np.errstate(invalid="ignore"):
             near = ((np.minimum(u - lo, hi - u) < NEAR * width) & (given > 0)
-                    & (given < np.sqrt(NEAR) * width))
-        if np.any(near):  # the input from its dummy: (u - lo)(hi - u) = v², to first order
-            gap = given**2 / width
+                    & (given < math.sqrt(NEAR) * width))
+        if np.any(near):  # the input from its dummy: (u - lo)(hi - u) = v², gap = hi - u
+            gap = given**2 / width  # (or u - lo) to first order, then one fixed-point step
             gap = given**2 / (width - gap)
             from_dummy = np.where(hi - u < u - lo, hi - gap, lo + gap)
             u = np.where(near, from_dummy, u)

@@ -31,7 +31,6 @@ when a change of the numbers is intended), from the root of the tree::
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import platform
 import zlib
@@ -41,6 +40,7 @@ import numpy as np
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.runner import package_versions
 from mpcbench.transcription import Transcription
 
 #: case name -> (formulation, options without the horizon, scenario)
@@ -145,13 +145,8 @@ def environment() -> str:
     machine and the CPU features NumPy dispatches its loops on."""
     from numpy._core._multiarray_umath import __cpu_features__
 
-    versions = {}
-    for name in TRACE_LIBRARIES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = None
-    return json.dumps({"libraries": versions, "machine": platform.machine(),
+    return json.dumps({"libraries": package_versions(TRACE_LIBRARIES),
+                       "machine": platform.machine(),
                        "cpu_features": sorted(k for k, on in __cpu_features__.items() if on)},
                       sort_keys=True)
 
