@@ -48,7 +48,11 @@ def test_calibration_study_sweeps_theta_for_the_chance_constraint_backends():
     assert study.sweep == {"theta": [0.5, 0.7, 0.8, 0.9, 0.95, 0.99]}
     thetas = {r.formulation_options["settings"]["theta"] for r in expand(study)}
     assert thetas == {0.5, 0.7, 0.8, 0.9, 0.95, 0.99}
-    assert study.scenarios == ["1S", "2SA"] and len(study.seed_list) >= 5
+    assert study.scenarios == ["1S"] and len(study.seed_list) >= 5
+    names = {s.name for s in study.solvers}
+    assert names == {"casadi:ipopt", "casadi:fatrop", "sqp:osqp", "sqp-rti:osqp",
+                     "sqp-rti:clarabel", "sqp-rti:hpipm", "cgmres:single-pure"}
+    assert len(expand(study)) == 6 * len(study.seed_list) * len(names)
 
 
 def test_the_solver_comparison_configuration_runs_and_reports_on_a_tiny_case(tmp_path):
