@@ -276,64 +276,6 @@ def test_out_of_memory_canonicalisation_is_a_clear_setup_error(nlp, monkeypatch)
         make(VARIANTS[0], nlp)
 
 
-def test_memory_estimate_is_what_cvxpy_allocates_while_canonicalising(nlp, monkeypatch):
-    """The estimate of the dense extraction array against the memory cvxpy really
-    takes (tracemalloc's peak over the canonicalisation): the array is most of it.
-    A cvxpy that keeps the array sparse fails this test, and the guard can go."""
-    import tracemalloc
-
-    from mpcbench.solvers.convex_qp import model
-
-    seen: dict[str, int] = {}
-    canonicalise = model.ParametricQp.canonicalise
-
-    def traced(self):
-        seen["estimate"] = self.extraction_bytes()
-        tracemalloc.start()
-        try:
-            canonicalise(self)
-            seen["peak"] = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
-
-    monkeypatch.setattr(model.ParametricQp, "canonicalise", traced)
-    make("clarabel" if "clarabel" in VARIANTS else VARIANTS[0], nlp)
-    assert 0.8 * seen["estimate"] <= seen["peak"] <= 2.0 * seen["estimate"], seen
-
-
-def test_a_qp_too_large_for_the_memory_left_is_refused_before_canonicalising(nlp,
-                                                                              monkeypatch):
-    from mpcbench import memory
-    from mpcbench.solvers.convex_qp import model
-
-    def must_not_run(*args, **kwargs):
-        raise AssertionError("canonicalised although it cannot fit")
-
-    need: dict[str, int] = {}
-    estimate = model.ParametricQp.extraction_bytes
-
-    def noted(self):
-        need["bytes"] = estimate(self)
-        return need["bytes"]
-
-    monkeypatch.setattr(model.ParametricQp, "extraction_bytes", noted)
-    monkeypatch.setattr(memory, "available_bytes", lambda: need.get("bytes", 10**6) - 1)
-    monkeypatch.setattr(cp.Problem, "get_problem_data", must_not_run)
-    with pytest.raises(SolverUnavailableError,
-                       match=r"needs about \d+\.\d GiB at once.*available\. Use a smaller"):
-        make(VARIANTS[0], nlp)
-
-
-def test_the_memory_check_passes_where_the_machine_reports_nothing(nlp, monkeypatch):
-    from mpcbench import memory
-
-    solver = make(VARIANTS[0], nlp)
-    monkeypatch.setattr(memory, "available_bytes", lambda: None)
-    solver.qp.check_memory()  # nothing known, nothing refused
-    with pytest.raises(SolverUnavailableError, match="0.0 GiB are available"):
-        solver.qp.check_memory(available=0)
-
-
 def test_invalid_input(problem, nlp):
     solver = make(VARIANTS[0], nlp)
     x0 = x0_of(problem)

@@ -25,7 +25,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpcbench import memory
 from mpcbench.codegen import compile_functions
 from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
@@ -87,7 +86,6 @@ class ParametricQp:
         parametric program), so a run's result does not depend on whether it was the
         first one on this solver object. A failure here resurfaces in ``solve``.
         """
-        self.check_memory()
         try:
             for param in self.problem.parameters():  # any values: canonicalisation only
                 if param.value is None:
@@ -97,7 +95,8 @@ class ParametricQp:
                 wanted = {"dX": self.dX, "dU": self.dU, "slack": self.slack}
                 self._direct = DirectClarabel(data, chain, inverse, wanted, self.solve_kwargs)
         except MemoryError:
-            n_var, n_par = self.sizes()
+            n_par = sum(p.size for p in self.problem.parameters())
+            n_var = sum(v.size for v in self.problem.variables())
             raise SolverUnavailableError(
                 f"{self.name}: cvxpy ran out of memory canonicalising the QP "
                 f"({n_var} variables, {n_par} parameter entries): its quadratic-term "
@@ -105,38 +104,6 @@ class ParametricQp:
                 "network or horizon, or another backend") from None
         except Exception:  # noqa: BLE001 - reported by the first solve instead
             pass
-
-    def sizes(self) -> tuple[int, int]:
-        """``(variable entries, parameter entries)`` of the cvxpy problem."""
-        return (sum(v.size for v in self.problem.variables()),
-                sum(p.size for p in self.problem.parameters()))
-
-    def extraction_bytes(self) -> int:
-        """About what cvxpy's quadratic-term extraction allocates at once (bytes).
-
-        cvxpy (1.9) turns the objective's coefficient matrix into a dense array of the
-        objective's variable entries (here nearly all of the problem's) times every
-        parameter entry of the problem, plus one row and column.
-        """
-        n_var, n_par = self.sizes()
-        return 8 * (n_var + 1) * (n_par + 1)
-
-    def check_memory(self, available: int | None = None) -> None:
-        """Refuse, in one line, a QP whose canonicalisation cannot fit in memory.
-
-        Otherwise the allocation may succeed and the out-of-memory killer end the
-        process later without a word (:mod:`mpcbench.memory`). ``available``: bytes
-        free (default: what the machine reports; no check where it reports nothing).
-        """
-        available = memory.available_bytes() if available is None else available
-        need = self.extraction_bytes()
-        if available is not None and need > available:
-            n_var, n_par = self.sizes()
-            raise SolverUnavailableError(
-                f"{self.name}: canonicalising this QP ({n_var} variables, {n_par} "
-                f"parameter entries) needs about {memory.gib(need)} at once for cvxpy's "
-                f"dense quadratic-term extraction, and {memory.gib(available)} are "
-                "available. Use a smaller network or horizon, or another backend")
 
     def _direct_solve(self) -> str:
         """One QP through :class:`~mpcbench.solvers.convex_qp.direct.DirectClarabel`; cvxpy's
