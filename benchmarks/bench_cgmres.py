@@ -16,6 +16,11 @@ default corrector mode at a converged point without shift (one update, which
 finds ``‖F‖`` below ``newton_tol``, plus Python overhead); closed-loop solve
 times (several updates, occasional Ipopt re-solves) are in the run traces.
 
+With ``--pools`` part 1 runs on generated ``series`` canals of that many pools (one
+robot, :mod:`mpcbench.formulations.canal.generator`, seed 0) instead of the 1D canal,
+and prints the growth exponent of F and of the update in the number of pools (least
+squares on log-log axes): how C/GMRES's cost grows with the network.
+
 Part 2 (``--held``) calls each backend of ``--solvers`` (default: Ipopt-assisted and
 pure, single and multiple shooting, N = 30) ``--steps`` times at the held initial
 state of 1D ``1S``; part 3 (``--closed-loop``) runs them for ``--steps`` closed-loop
@@ -28,7 +33,7 @@ off these tables); the initialisation call is left out.
 Usage::
 
     python benchmarks/bench_cgmres.py [--N 20 30 50] [--k 5 10 20] [--reps 300]
-                                      [--precondition riccati none]
+                                      [--precondition riccati none] [--pools 5 10 20 40]
     python benchmarks/bench_cgmres.py --held [--closed-loop] [--steps 60]
                                       [--solvers cgmres:single cgmres:single-pure ...]
 """
@@ -64,17 +69,36 @@ def _median_time(fun, reps: int, batch: int = 10) -> float:
     return float(np.median(times))
 
 
+def canal(N: int, pools: int | None = None):
+    """``1S`` on the 1D canal, or on a generated series canal of ``pools`` pools."""
+    if pools is None:
+        return registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
+    from mpcbench.formulations.canal import CanalFormulation
+    from mpcbench.formulations.canal.generator import generate
+    from mpcbench.formulations.canal.network import Network
+
+    network = Network.from_dict(generate("series", pools, seed=0, robots=1))
+    return CanalFormulation(network, settings={"N": N}).build("1S")
+
+
 def bench(N: int, k: int, variant: str, reps: int,
-          precondition: str = "riccati") -> dict[str, float]:
-    problem = registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
+          precondition: str = "riccati", pools: int | None = None) -> dict[str, float]:
+    problem = canal(N, pools)
     nlp = Transcription(problem.solver_ocp)
     s = CgmresSolver(variant)
     # no shift: at a frozen state the converged plan stays converged, so solve() is
     # one update plus the backend's Python overhead
     s.setup(nlp, {"k": k, "precondition": precondition, "shift": False})
     x0 = np.asarray(problem.estimator.reset(problem.plant), dtype=float)
-    s.solve(x0, None, None)  # initialise (Ipopt + Newton-GMRES)
+    first = s.solve(x0, None, None)  # initialise (Ipopt + Newton-GMRES)
     st = s.state
+    if st is None:  # the initialisation diverged: nothing converged to time
+        print(f"  {variant}, {precondition}, pools {pools or '1d'}: the initialisation "
+              f"ended {first.status.value}; no row", flush=True)
+        nan = float("nan")
+        return {"N": N, "k": k, "variant": variant, "precondition": precondition,
+                "pools": pools, **dict.fromkeys(("F_us", "update_us", "ratio", "F_c_us",
+                                                 "update_c_us", "ratio_c", "solve_us"), nan)}
     p, dtau = problem.ocp.p_default, problem.ocp.dt
     if variant == "multiple":
         def f_eval():
@@ -94,7 +118,7 @@ def bench(N: int, k: int, variant: str, reps: int,
     update()
     t_uc = _median_time(s.kernel.update_call.again, reps)
     t_solve = _median_time(lambda: s.solve(x0, None, None), reps // 3 or 1)
-    return {"N": N, "k": k, "variant": variant, "precondition": precondition,
+    return {"N": N, "k": k, "variant": variant, "precondition": precondition, "pools": pools,
             "F_us": 1e6 * t_f, "update_us": 1e6 * t_u, "ratio": t_u / ((k + 3) * t_f),
             "F_c_us": 1e6 * t_fc, "update_c_us": 1e6 * t_uc,
             "ratio_c": t_uc / ((k + 3) * t_fc), "solve_us": 1e6 * t_solve}
@@ -202,6 +226,9 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=None, metavar="NETWORK:SCENARIO",
                     help="runs of --closed-loop, e.g. 1d:1S 2d:2SA (default: every thesis "
                          "scenario)")
+    ap.add_argument("--pools", type=int, nargs="+", default=None,
+                    help="part 1 on generated series canals of these sizes (default: the 1D "
+                         "canal)")
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--cpu", type=int, default=None,
                     help="CPU to pin the run to (default: the highest-numbered one)")
@@ -213,18 +240,40 @@ def main() -> None:
             rows += closed_loop_rows(args.steps, args.solvers, args.scenarios)
         _print_rows(rows)
         return
-    print("| variant | preconditioner | N | k | F eval (µs) | update (µs) | update/((k+3)F) "
-          "| F in C (µs) | update in C (µs) | ratio in C | solve() (µs) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| variant | preconditioner | pools | N | k | F eval (µs) | update (µs) | "
+          "update/((k+3)F) | F in C (µs) | update in C (µs) | ratio in C | solve() (µs) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
     for precondition in args.precondition:
         for variant in args.variants:
-            for N in args.N:
-                for k in args.k:
-                    r = bench(N, k, variant, args.reps, precondition)
-                    print(f"| {variant} | {precondition} | {N} | {k} | {r['F_us']:.1f} | "
-                          f"{r['update_us']:.1f} | {r['ratio']:.2f} | {r['F_c_us']:.1f} | "
-                          f"{r['update_c_us']:.1f} | {r['ratio_c']:.2f} | {r['solve_us']:.1f} |",
-                          flush=True)
+            for pools in args.pools or [None]:
+                for N in args.N:
+                    for k in args.k:
+                        r = bench(N, k, variant, args.reps, precondition, pools)
+                        rows.append(r)
+                        print(f"| {variant} | {precondition} | {pools or '1d (7)'} | {N} | "
+                              f"{k} | {r['F_us']:.1f} | {r['update_us']:.1f} | "
+                              f"{r['ratio']:.2f} | {r['F_c_us']:.1f} | {r['update_c_us']:.1f} "
+                              f"| {r['ratio_c']:.2f} | {r['solve_us']:.1f} |", flush=True)
+    if args.pools and len(args.pools) > 1:
+        _print_growth(rows)
+
+
+def _print_growth(rows: list[dict[str, float]]) -> None:
+    """Exponent ``b`` of ``time ≈ a · pools^b`` of F and of the update, per configuration."""
+    print("\n| variant | preconditioner | N | k | exponent of F | exponent of the update |")
+    print("|---|---|---|---|---|---|")
+    keys = sorted({(r["variant"], r["precondition"], r["N"], r["k"]) for r in rows})
+    for key in keys:
+        same = [r for r in rows if (r["variant"], r["precondition"], r["N"], r["k"]) == key
+                and np.isfinite(r["update_c_us"])]
+        if len(same) < 2:
+            continue
+        pools = np.log([r["pools"] for r in same])
+        slope = [np.polyfit(pools, np.log([r[c] for r in same]), 1)[0]
+                 for c in ("F_c_us", "update_c_us")]
+        print(f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} | {slope[0]:.2f} | "
+              f"{slope[1]:.2f} |")
 
 
 if __name__ == "__main__":
