@@ -74,10 +74,9 @@ def canal(N: int, pools: int | None = None):
     if pools is None:
         return registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
     from mpcbench.formulations.canal import CanalFormulation
-    from mpcbench.formulations.canal.generator import generate
-    from mpcbench.formulations.canal.network import Network
+    from mpcbench.formulations.canal.generator import generated_network
 
-    network = Network.from_dict(generate("series", pools, seed=0, robots=1))
+    network = generated_network("series", pools, seed=0, robots=1)
     return CanalFormulation(network, settings={"N": N}).build("1S")
 
 

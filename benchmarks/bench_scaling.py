@@ -59,8 +59,7 @@ from mpcbench.bench import pin_to_cpu, record_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import MpcbenchError
 from mpcbench.formulations.canal import CanalFormulation
-from mpcbench.formulations.canal.generator import KINDS, generate
-from mpcbench.formulations.canal.network import Network
+from mpcbench.formulations.canal.generator import KINDS, generate, generated_network
 from mpcbench.problem import Problem
 from mpcbench.transcription import Transcription
 
@@ -83,7 +82,7 @@ class Point:
 
 def problem(kind: str, pools: int, robots: int, form: str, seed: int) -> Problem:
     """The generated network of ``kind`` with ``robots`` sensing robots (scenario ``<r>S``)."""
-    net = Network.from_dict(generate(kind, pools, seed=seed, robots=robots))
+    net = generated_network(kind, pools, seed=seed, robots=robots)
     return CanalFormulation(net, settings={"chance_form": form}).build(f"{robots}S")
 
 

@@ -56,7 +56,7 @@ import tomli_w
 
 from mpcbench.errors import ConfigError
 from mpcbench.formulations.canal.defaults import POOL_DEFAULTS
-from mpcbench.formulations.canal.network import OUTSIDE
+from mpcbench.formulations.canal.network import OUTSIDE, Network
 
 #: the kinds of network :func:`generate` builds
 KINDS = ("series", "branching")
@@ -220,6 +220,11 @@ def generate(kind: str, pools: int, seed: int = 0, robots: int = 2,
         raise ConfigError(f"unknown network kind {kind!r}; use one of {', '.join(KINDS)}")
     return makers[kind](pools, seed=seed, robots=robots, spread=spread, name=name,
                         allow_large=allow_large)
+
+
+def generated_network(kind: str, pools: int, seed: int = 0, robots: int = 2) -> Network:
+    """:func:`generate`'s network, validated and loaded (what a formulation takes)."""
+    return Network.from_dict(generate(kind, pools, seed=seed, robots=robots))
 
 
 def network_toml(data: dict[str, Any], comment: str = "") -> str:
