@@ -48,6 +48,8 @@ import numpy as np
 from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
+from mpcbench.errors import MpcbenchError
+from mpcbench.formulations.canal.generator import generate, generated_network
 from mpcbench.metrics import assisted_metrics
 from mpcbench.solvers.cgmres import CgmresSolver
 from mpcbench.transcription import Transcription
@@ -74,7 +76,6 @@ def canal(N: int, pools: int | None = None):
     if pools is None:
         return registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
     from mpcbench.formulations.canal import CanalFormulation
-    from mpcbench.formulations.canal.generator import generated_network
 
     network = generated_network("series", pools, seed=0, robots=1)
     return CanalFormulation(network, settings={"N": N}).build("1S")
@@ -232,6 +233,11 @@ def main() -> None:
     ap.add_argument("--cpu", type=int, default=None,
                     help="CPU to pin the run to (default: the highest-numbered one)")
     args = ap.parse_args()
+    try:  # every network builds: one-line errors before any timing
+        for pools in args.pools or []:
+            generate("series", pools, seed=0, robots=1)
+    except MpcbenchError as exc:
+        ap.error(str(exc))
     print(f"pinned to CPU {pin_to_cpu(args.cpu)}")
     if args.held or args.closed_loop:
         rows = held_rows(args.steps, args.solvers) if args.held else []
