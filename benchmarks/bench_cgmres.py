@@ -49,6 +49,7 @@ from mpcbench import registry
 from mpcbench.bench import pin_to_cpu
 from mpcbench.closed_loop import run_closed_loop
 from mpcbench.errors import MpcbenchError
+from mpcbench.formulations.canal import CanalFormulation
 from mpcbench.formulations.canal.generator import generate, generated_network
 from mpcbench.metrics import assisted_metrics
 from mpcbench.solvers.cgmres import CgmresSolver
@@ -75,8 +76,6 @@ def canal(N: int, pools: int | None = None):
     """``1S`` on the 1D canal, or on a generated series canal of ``pools`` pools."""
     if pools is None:
         return registry.formulation("canal", network="1d", settings={"N": N}).build("1S")
-    from mpcbench.formulations.canal import CanalFormulation
-
     network = generated_network("series", pools, seed=0, robots=1)
     return CanalFormulation(network, settings={"N": N}).build("1S")
 

@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 import pytest
+from sqp_settings import OLDER_FULL_SQP
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
@@ -405,8 +406,7 @@ def test_full_sqp_converges_along_an_actuating_closed_loop():
     tr = Transcription(prob.solver_ocp)
     runs = {}
     for label, extra in (("defaults", {}),
-                         ("older", {"active_curvature": 1.0, "active_multiplier": 1e-6,
-                                    "max_iter": 50})):
+                         ("older", OLDER_FULL_SQP)):
         s = registry.solver("sqp:osqp")
         s.setup(tr, {"preset": "mpc", **extra})
         runs[label] = run_closed_loop(prob, s, tr, seed=0, steps=20)

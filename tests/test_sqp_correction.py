@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from sqp_settings import OLDER_FULL_SQP
 
 from mpcbench import registry
 from mpcbench.closed_loop import run_closed_loop
@@ -98,10 +99,10 @@ def test_the_canal_closed_loop_counts_its_corrections_and_meets_the_tolerance():
     # the older proximal-curvature settings: along this loop they leave full steps that
     # the line search rejects, which is where a correction is tried (with the present
     # defaults every full step of these 12 steps is accepted)
-    older = {"active_curvature": 1.0, "active_multiplier": 1e-6, "max_iter": 50}
     for on in (True, False):
         solver = registry.solver("sqp:osqp")
-        solver.setup(tr, {"preset": "mpc", "second_order_correction": on, **older})
+        solver.setup(tr, {"preset": "mpc", "second_order_correction": on,
+                          **OLDER_FULL_SQP})
         trace = run_closed_loop(problem, solver, tr, seed=0, steps=12)
         assert set(trace["status"]) <= {"success", "acceptable"}
         counts[on] = (trace["extra_corrections_tried"].sum(),

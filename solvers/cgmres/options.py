@@ -24,7 +24,8 @@ def _never(value: Any) -> Any:
 #: ``preset`` win)
 PURE: dict[str, Any] = {"init": "newton", "reinit_tol": None, "saturation": "condensed",
                         "merit": "cost", "boundary_rule": "clip", "lm_shift": 1e-3,
-                        "lm_max": 1e6, "products": "exact", "newton_iter": 500}
+                        "lm_max": 1e6, "products": "exact", "newton_iter": 500,
+                        "gamma_x": 1e-3, "state_margin": 0.2}
 
 
 class CgmresOptions(BackendOptions):
@@ -36,8 +37,8 @@ class CgmresOptions(BackendOptions):
     ``reinit_tol``. ``pure``: no other solver at all — initialisation by
     Newton–GMRES, no re-solve, and a corrector that is a descent method (condensed
     saturation, cost merit, clipped steps, Levenberg–Marquardt shift from ``1e-3`` up
-    to ``1e6``, exact
-    GMRES products, up to 500 updates per call: :data:`PURE`); options given beside
+    to ``1e6``, exact GMRES products, up to 500 updates per call, a weaker state barrier
+    ``gamma_x = 1e-3`` within ``state_margin = 0.2``: :data:`PURE`); options given beside
     it override these. The variants
     ``cgmres:single-pure`` and ``cgmres:multiple-pure`` select it."""
 
@@ -63,9 +64,15 @@ class CgmresOptions(BackendOptions):
     equations so stiff near an active gate bound that Newton needs many damped steps
     after each measurement."""
     gamma_x: float = Field(1e-2, ge=0)
-    """Weight of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
+    """Weight ``γ_x`` of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`;
+    ``pure``: ``1e-3``). Where the NLP's optimum puts a state on its bound (a robot at a
+    gate or gauge on the edge of its workspace) the barrier holds it about ``γ_x / g``
+    inside, ``g`` the pull of the rest of the cost, so a robot parked at a gate on that
+    edge operates it at less than full effect (measured in docs/cgmres.md, "The
+    workspace barrier's bias")."""
     state_margin: float = Field(0.5, gt=0)
-    """Margin of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
+    """Margin ``m`` of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`): it
+    acts only within ``m`` of a bound (``pure``: ``0.2``)."""
     barrier_delta: float = Field(1e-3, gt=0, lt=1)
     """Relaxation threshold of the state barrier (:mod:`mpcbench.solvers.cgmres.problem`)."""
     alpha: float = Field(0.0, ge=0)
