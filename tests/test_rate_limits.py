@@ -120,7 +120,7 @@ def _largest_change(trace, columns: list[str]) -> float:
 
 @pytest.mark.parametrize(("backend", "tolerance", "scaling"), [
     ("casadi:ipopt", 1e-8, "none"), ("sqp-rti:osqp", 1e-8, "none"),
-    ("convex-qp:osqp", 1e-5, "none"),  # the convex QP's OSQP: eps_abs = 1e-5 (polished)
+    ("convex-qp:osqp", 1e-5, "none"),  # the convex QP's OSQP: eps 1e-4, polished
     ("casadi:ipopt", 1e-8, "bounds"), ("sqp-rti:osqp", 1e-8, "bounds")])
 def test_a_closed_loop_keeps_every_step_within_the_limit(backend, tolerance, scaling):
     """The loop without limits changes a flow by more than ``rate_max · dt`` in one step;

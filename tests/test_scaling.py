@@ -137,9 +137,9 @@ def _in_km() -> tuple[dict, dict]:
     pytest.param("sqp-rti:hpipm", {}, 1e-6, marks=pytest.mark.slow),
     pytest.param("casadi:fatrop", {}, 1e-6, marks=pytest.mark.slow),
     pytest.param("cgmres:single", {}, 1e-6, marks=pytest.mark.slow),
-    # OSQP through cvxpy stops at its own tolerance (eps 1e-5): levels and flows agree to a
+    # OSQP through cvxpy stops at its own tolerance (eps 1e-4): levels and flows agree to a
     # few times it, the robot (a flat direction of the cost) to 2e-3
-    pytest.param("convex-qp:osqp", {"mode": "rti"}, (5e-5, 2e-3), marks=pytest.mark.slow),
+    pytest.param("convex-qp:osqp", {"mode": "rti"}, (3e-4, 2e-3), marks=pytest.mark.slow),
 ])
 def test_the_same_canal_in_metres_and_kilometres_gives_the_same_closed_loop(
         backend, options, tolerance):

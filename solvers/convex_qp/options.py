@@ -9,7 +9,7 @@ from pydantic import Field
 from mpcbench.options import FromList, NoneWord, TimeLimit, Tolerance
 
 #: default SCP objective tolerance per variant: no finer than the QP solver's accuracy
-TOL_OBJECTIVE = {"clarabel": 1e-8, "osqp": 1e-5}
+TOL_OBJECTIVE = {"clarabel": 1e-8, "osqp": 1e-4}
 
 
 class ConvexQpOptions(TimeLimit, Tolerance):
@@ -28,7 +28,7 @@ class ConvexQpOptions(TimeLimit, Tolerance):
     tol_objective: Annotated[float | None, NoneWord] = Field(None, ge=0)
     """SCP also stops when the dynamics gaps are below ``tol`` and the QP predicts no
     merit decrease larger than ``tol_objective·max(1, |L|)``; ``none``: the variant's
-    default (1e-8 for Clarabel, 1e-5 for OSQP, whose QP solutions are only that
+    default (1e-8 for Clarabel, 1e-4 for OSQP, whose QP solutions are only that
     accurate). Newton on the quartic robot effort converges only linearly in the robot
     velocity, with negligible cost change."""
     trust_region: float = Field(1.0, gt=0)
