@@ -18,8 +18,9 @@ Four parts (``--part timing``, ``--part closed-loop``, ``--part phases``,
 * **memory** — set-up of ``convex-qp:clarabel`` on generated chain networks
   (``mpcbench.formulations.canal.network.chain_network``, ``--pools``): variables,
   parameter entries, the size of the dense variables × parameters array cvxpy's
-  quadratic-term extraction allocates, set-up time and peak resident memory
-  (one child process per size; run it under ``ulimit -v`` to see where it stops).
+  quadratic-term extraction allocates, set-up time and peak resident memory of the
+  process and of its children (gcc, when the code is not cached yet; one child
+  process per size; run it under ``ulimit -v`` to see where it stops).
 
 Usage::
 
@@ -184,6 +185,8 @@ def memory_row(pools: int) -> dict:
     except SolverUnavailableError as exc:
         row["error"] = str(exc)[:120]
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+    #: the compiler's, when the transcription's code was generated in this set-up
+    row["peak_rss_children_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e3
     return row
 
 

@@ -113,8 +113,8 @@ def test_linearisation_matches_finite_differences(variant, problem, nlp):
         (np.asarray(step(X[k], U[k] + h * e, p)).reshape(-1) - F0) / h for e in np.eye(nlp.nu)
     ])
     val = solver.qp.value_of
-    np.testing.assert_allclose(val(par["A"][k]), A_fd, atol=1e-5)
-    np.testing.assert_allclose(val(par["B"][k]), B_fd, atol=1e-5)
+    np.testing.assert_allclose(solver.qp.stage_matrices("A")[k], A_fd, atol=1e-5)
+    np.testing.assert_allclose(solver.qp.stage_matrices("B")[k], B_fd, atol=1e-5)
     np.testing.assert_allclose(val(par["gap"])[k], F0 - X[k + 1], atol=1e-12)
     # gradient of dt * (L - barrier) by central differences
     ocp = problem.ocp
@@ -141,7 +141,7 @@ def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     prog = prob._cache.param_prog  # cvxpy's canonicalised parametric program
     assert prog is not None
     val = solver.qp.value_of
-    A_before = val(solver.qp.params["A"][0]).copy()
+    A_before = solver.qp.stage_matrices("A")[0].copy()
     room_before = val(solver.qp.params["room"]).copy()
     problem.plant.step(sol.U[0], problem.sampling_time, np.random.default_rng(3))
     x = problem.estimator.update(sol.U[0], problem.plant, problem.sampling_time)
@@ -150,7 +150,7 @@ def test_problem_is_dpp_and_refilled_not_rebuilt(variant, problem, nlp):
     assert solver.qp.problem is prob
     assert prob._cache.param_prog is prog  # not canonicalised again
     assert all(a is b for a, b in zip(prob.parameters(), params, strict=True))
-    changed = not (np.array_equal(A_before, val(solver.qp.params["A"][0]))
+    changed = not (np.array_equal(A_before, solver.qp.stage_matrices("A")[0])
                    and np.array_equal(room_before, val(solver.qp.params["room"])))
     assert changed
 

@@ -28,7 +28,9 @@ without the terms in ``drop_cost_terms`` (default: the barrier (4.31), which the
 tightening replaces). ``H_k`` is projected onto the positive semi-definite cone
 by clipping its eigenvalues at zero, ``H_k⁺ = V max(Λ, 0) Vᵀ``, and enters the
 QP through its factor ``R_k = max(Λ, 0)^{1/2} Vᵀ`` (``½ ‖R_k Δz‖² = ½ Δzᵀ H_k⁺ Δz``;
-a parameter matrix times a variable is DPP, a parametrised ``quad_form`` is not).
+a parameter matrix times a variable is DPP, a parametrised ``quad_form`` is not),
+block by block and with only the rows its positive eigenvalues need
+(:mod:`.sparse_data`).
 For the canal, tracking, gate effort and the quartic robot effort have PSD
 Hessians; only the distance-times-variance term (bilinear in robot position and
 variance) is changed by the projection. The proximal term ``½ µ ‖Δu‖²`` and the
@@ -65,12 +67,13 @@ An OCP gets no tightening when neither its chance constraint nor the options
 ``mean_group``/``variance_group`` name its mean and variance state groups.
 
 Modules: :mod:`.options`, :mod:`.tightening` (the chance constraint's back-off),
+:mod:`.sparse_data` (stage matrices and cost factors as parameters of their nonzeros),
 :mod:`.model` (the parametric QP and its linearisation), :mod:`.solver` (the backend).
 """
 
-from mpcbench.solvers.convex_qp.model import hessian_blocks, psd_factor
 from mpcbench.solvers.convex_qp.options import ConvexQpOptions
 from mpcbench.solvers.convex_qp.solver import ConvexQpSolver, cvxpy_status
+from mpcbench.solvers.convex_qp.sparse_data import hessian_blocks, psd_factor
 from mpcbench.solvers.convex_qp.tightening import tightening_z
 
 __all__ = ["ConvexQpOptions", "ConvexQpSolver", "cvxpy_status", "hessian_blocks",

@@ -3,7 +3,9 @@
 :class:`ParametricQp` builds the stage linearisation functions of the OCP (mapped over
 the horizon, compiled where the transcription is), models the QP in the step
 ``(ΔX, ΔU)`` with :class:`cvxpy.Parameter` s that satisfy DPP (so cvxpy canonicalises
-it once), refills the parameters at a linearisation point and solves it. The QP, its
+it once) and hold only the structural nonzeros of the stage data
+(:mod:`~mpcbench.solvers.convex_qp.sparse_data`), refills the parameters at a
+linearisation point and solves it. The QP, its
 cost convexification and the tightening are described in :mod:`mpcbench.solvers.convex_qp`.
 
 **Per step with Clarabel**: cvxpy's canonical program is taken once from
@@ -30,6 +32,7 @@ from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.solvers.convex_qp.direct import DirectClarabel
 from mpcbench.solvers.convex_qp.options import ConvexQpOptions
+from mpcbench.solvers.convex_qp.sparse_data import FactoredCost, SparseStageMatrix
 from mpcbench.solvers.convex_qp.tightening import Tightening
 from mpcbench.transcription import Transcription
 
@@ -37,14 +40,6 @@ try:  # cvxpy is an optional dependency (extra "qp")
     import cvxpy as cp
 except ImportError:  # pragma: no cover - exercised only without the extra
     cp = None
-
-
-def psd_factor(H: np.ndarray) -> np.ndarray:
-    """Factors ``R`` with ``RᵀR = V max(Λ, 0) Vᵀ`` for a stack of symmetric ``H (…, n, n)``."""
-    H = 0.5 * (H + np.swapaxes(H, -1, -2))
-    lam, V = np.linalg.eigh(H)
-    return np.sqrt(np.maximum(lam, 0.0))[..., :, None] * np.swapaxes(V, -1, -2)
-
 
 
 class ParametricQp:
@@ -145,8 +140,10 @@ class ParametricQp:
             funs = compile_functions(funs, f"cqp_{ocp.identifier}_{nlp.integrator}")
         self._stage, self._terminal = funs
         self._names = names
-        self._diag_idx, self._blocks = hessian_blocks(H.sparsity())
-        self._terminal_curved = ca.hessian(lT, x)[0].nnz() > 0
+        self._patterns = {"A": outs[1].sparsity(), "B": outs[2].sparsity(),
+                          "H": H.sparsity(), "HN": ca.hessian(lT, x)[0].sparsity()}
+        if ocp.ng:
+            self._patterns["G"] = outs[7].sparsity()
 
     def _problem(self) -> None:
         """The DPP cvxpy problem in the step ``(ΔX, ΔU)``; parameters hold the linearisation."""
@@ -154,33 +151,26 @@ class ParametricQp:
         N, nx, nu = nlp.N, nlp.nx, nlp.nu
         dX = cp.Variable((N + 1, nx), name="dX")
         dU = cp.Variable((N, nu), name="dU")
+        pat = self._patterns
+        #: the stage matrices and cost factors, parameters of their structural nonzeros
+        self.A = SparseStageMatrix(cp, pat["A"], N, "A")
+        self.B = SparseStageMatrix(cp, pat["B"], N, "B")
+        self.stage_cost = FactoredCost(cp, pat["H"], N, "R")
+        self.terminal_cost = FactoredCost(cp, pat["HN"], 1, "RN")
         par: dict[str, Any] = {
             "dx0": cp.Parameter(nx, name="dx0"),
-            "A": [cp.Parameter((nx, nx), name=f"A{k}") for k in range(N)],
-            "B": [cp.Parameter((nx, nu), name=f"B{k}") for k in range(N)],
             "gap": cp.Parameter((N, nx), name="gap"),
-            "Rd": cp.Parameter((N, self._diag_idx.size), name="Rd", nonneg=True),
-            "Rb": [[cp.Parameter((b.size, b.size), name=f"Rb{j}_{k}") for k in range(N)]
-                   for j, b in enumerate(self._blocks)],
             "q": cp.Parameter((N, nx + nu), name="q"),
-            "RN": cp.Parameter((nx, nx), name="RN"),  # used only with a curved terminal cost
             "qN": cp.Parameter(nx, name="qN"),
             "du_lo": cp.Parameter((N, nu), name="du_lo"),
             "du_hi": cp.Parameter((N, nu), name="du_hi"),
         }
-        cons = [dX[0] == par["dx0"]]
-        cost = 0
+        cons = [dX[0] == par["dx0"],
+                dX[1:] == self.A.times(dX[:N]) + self.B.times(dU) + par["gap"]]
         dZ = cp.hstack([dX[:N], dU])  # row k = Δz_k
-        for k in range(N):
-            cons.append(dX[k + 1] == par["A"][k] @ dX[k] + par["B"][k] @ dU[k] + par["gap"][k])
-            for j, b in enumerate(self._blocks):
-                cost += 0.5 * cp.sum_squares(par["Rb"][j][k] @ dZ[k, b])
-        if self._diag_idx.size:
-            cost += 0.5 * cp.sum_squares(cp.multiply(par["Rd"], dZ[:, self._diag_idx]))
+        cost = self.stage_cost.expr(dZ) + self.terminal_cost.expr(dX[N:])
         cost += cp.sum(cp.multiply(par["q"], dZ))
         cost += par["qN"] @ dX[N]
-        if self._terminal_curved:
-            cost += 0.5 * cp.sum_squares(par["RN"] @ dX[N])
         if o.proximal > 0:
             cost += 0.5 * o.proximal * cp.sum_squares(dU)
         cons += [dU >= par["du_lo"], dU <= par["du_hi"]]
@@ -193,11 +183,11 @@ class ParametricQp:
         if self._xhi_idx.size:
             par["dx_hi"] = cp.Parameter((N, self._xhi_idx.size), name="dx_hi")
             cons.append(dX[1:] @ _selector(self._xhi_idx, nx) <= par["dx_hi"])
+        self.G = None
         if ocp.ng:  # linearised path inequalities g(z̄) + G Δz <= 0
-            par["G"] = [cp.Parameter((ocp.ng, nx + nu), name=f"G{k}") for k in range(N)]
+            self.G = SparseStageMatrix(cp, pat["G"], N, "G")
             par["g"] = cp.Parameter((N, ocp.ng), name="g")
-            for k in range(N):
-                cons.append(par["G"][k] @ cp.hstack([dX[k], dU[k]]) + par["g"][k] <= 0)
+            cons.append(self.G.times(dZ) + par["g"] <= 0)
         self.slack = None
         if self.tight.n_pools:
             S = self.tight.stages
@@ -249,21 +239,15 @@ class ParametricQp:
         A = np.asarray(out["A"]).reshape(nx, N, nx).transpose(1, 0, 2)
         B = np.asarray(out["B"]).reshape(nx, N, nu).transpose(1, 0, 2)
         H = np.asarray(out["H"]).reshape(nx + nu, N, nx + nu).transpose(1, 0, 2)
-        self._set(par["Rd"], np.sqrt(np.maximum(H[:, self._diag_idx, self._diag_idx], 0.0)))
-        for j, b in enumerate(self._blocks):
-            Rb = psd_factor(H[:, b[:, None], b[None, :]])
-            for k in range(N):
-                self._set(par["Rb"][j][k], Rb[k])
+        self.A.fill(self._set, A)
+        self.B.fill(self._set, B)
+        self.stage_cost.fill(self._set, H)
         self._set(par["dx0"], x0 - X[0])
         self._set(par["gap"], x_next - X[1:])
         self._set(par["q"], np.asarray(out["q"]).T)
-        for k in range(N):
-            self._set(par["A"][k], A[k])
-            self._set(par["B"][k], B[k])
         lN, qN, HN = self._terminal(X[-1], p)
         self._set(par["qN"], np.asarray(qN).reshape(-1))
-        if self._terminal_curved:
-            self._set(par["RN"], psd_factor(np.asarray(HN)))
+        self.terminal_cost.fill(self._set, np.asarray(HN).reshape(1, nx, nx))
         self.model_cost = float(np.sum(np.asarray(out["l"]))) + float(lN)
         self.max_gap = float(np.max(np.abs(self._vals[par["gap"].id]), initial=0.0))
         delta = o.trust_region * self._u_range
@@ -276,8 +260,7 @@ class ParametricQp:
         if ocp.ng:
             G = np.asarray(out["G"]).reshape(ocp.ng, N, nx + nu).transpose(1, 0, 2)
             self._set(par["g"], np.asarray(out["g"]).T)
-            for k in range(N):
-                self._set(par["G"][k], G[k])
+            self.G.fill(self._set, G)
         if self.tight.n_pools:
             slope, room = self.tight.slope_and_room(X)
             self._set(par["slope"], slope)
@@ -288,6 +271,13 @@ class ParametricQp:
     def value_of(self, param: Any) -> np.ndarray:
         """The value a parameter was last given."""
         return self._vals[param.id]
+
+    def stage_matrices(self, name: str) -> np.ndarray:
+        """The dense stack ``(N, rows, cols)`` of ``A``, ``B`` or ``G`` last filled in."""
+        matrix = {"A": self.A, "B": self.B, "G": self.G}[name]
+        if matrix is None or matrix.param is None:
+            return np.zeros((self.nlp.N, *(matrix.shape if matrix else (0, 0))))
+        return matrix.dense(self.value_of(matrix.param))
 
     def predicted_change(self) -> float:
         """Change of the model merit ``L_model + ρ Σ max(0, violation)`` the QP predicts."""
@@ -326,32 +316,6 @@ class ParametricQp:
                           or not np.all(np.isfinite(self.dU_value))):
             status = Status.NUMERICAL_ERROR
         return status, time.perf_counter() - t0, msg
-
-def hessian_blocks(pattern: ca.Sparsity) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Split a symmetric sparsity pattern into diagonal entries and dense coupled blocks.
-
-    Returns the indices of 1×1 components with a structural diagonal entry and the
-    index arrays of the larger connected components (variables absent from the
-    pattern have no curvature and appear in neither).
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n = pattern.size1()
-    rows, cols = (np.asarray(v, dtype=int) for v in pattern.get_triplet())
-    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    diag, blocks = [], []
-    has_entry = np.zeros(n, dtype=bool)
-    has_entry[rows] = True
-    for c in np.unique(labels):
-        idx = np.flatnonzero((labels == c) & has_entry)
-        if idx.size == 1:
-            diag.append(int(idx[0]))
-        elif idx.size > 1:
-            blocks.append(idx)
-    return np.array(sorted(diag), dtype=int), blocks
-
 
 def _selector(idx: np.ndarray, n: int) -> np.ndarray:
     """Constant ``(n, len(idx))`` matrix ``S`` with ``(M S)[:, j] = M[:, idx[j]]``."""
