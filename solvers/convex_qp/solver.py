@@ -27,11 +27,12 @@ CVXPY_SOLVERS = {"clarabel": "CLARABEL", "osqp": "OSQP"}
 #: settings per variant. OSQP relies on polishing for accuracy: ADMM converges slowly on
 #: these degenerate QPs (no curvature in the variances), and on an si canal with actuating
 #: robots it stops at its iteration limit on a twentieth of the steps at eps 1e-5 even
-#: with 40000 iterations; at eps 1e-4, polished, it solves at least 99 % of them with the
-#: same closed-loop tracking (docs/benchmarks.md, "OSQP's accuracy in the convex QP")
+#: with 40000 iterations; at eps 1e-4, polished, with up to 100000 iterations for the
+#: hardest steps, it solves at least 99 % of them with the same closed-loop tracking
+#: (docs/benchmarks.md, "OSQP's accuracy in the convex QP")
 SOLVER_DEFAULTS: dict[str, dict[str, Any]] = {
     "clarabel": {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "tol_feas": 1e-9},
-    "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 40000, "polishing": True},
+    "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 100000, "polishing": True},
 }
 
 
