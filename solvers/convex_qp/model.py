@@ -32,7 +32,7 @@ from mpcbench.errors import SolverUnavailableError
 from mpcbench.solution import Status
 from mpcbench.solvers.convex_qp.direct import DirectClarabel
 from mpcbench.solvers.convex_qp.options import ConvexQpOptions
-from mpcbench.solvers.convex_qp.sparse_data import FactoredCost, SparseStageMatrix
+from mpcbench.solvers.convex_qp.sparse_data import FactoredCost, SparseStageMatrix, selector
 from mpcbench.solvers.convex_qp.tightening import Tightening
 from mpcbench.transcription import Transcription
 
@@ -179,10 +179,10 @@ class ParametricQp:
         self._xhi_idx = np.flatnonzero(np.isfinite(ocp.x_ub))
         if self._xlo_idx.size:
             par["dx_lo"] = cp.Parameter((N, self._xlo_idx.size), name="dx_lo")
-            cons.append(dX[1:] @ _selector(self._xlo_idx, nx) >= par["dx_lo"])
+            cons.append(dX[1:] @ selector(self._xlo_idx, nx) >= par["dx_lo"])
         if self._xhi_idx.size:
             par["dx_hi"] = cp.Parameter((N, self._xhi_idx.size), name="dx_hi")
-            cons.append(dX[1:] @ _selector(self._xhi_idx, nx) <= par["dx_hi"])
+            cons.append(dX[1:] @ selector(self._xhi_idx, nx) <= par["dx_hi"])
         self.G = None
         if ocp.ng:  # linearised path inequalities g(z̄) + G Δz <= 0
             self.G = SparseStageMatrix(cp, pat["G"], N, "G")
@@ -195,13 +195,13 @@ class ParametricQp:
             par["slope"] = cp.Parameter((n_s, self.tight.n_pools), name="slope", nonneg=True)
             par["room"] = cp.Parameter((n_s, self.tight.n_pools), name="room")
             rows = dX[int(S[0]) : int(S[-1]) + 1]
-            d_var = rows @ _selector(self.tight.var_idx, nx)
-            lhs = [rows @ _selector(self.tight.mu_idx, nx) + cp.multiply(par["slope"], d_var)]
+            d_var = rows @ selector(self.tight.var_idx, nx)
+            lhs = [rows @ selector(self.tight.mu_idx, nx) + cp.multiply(par["slope"], d_var)]
             room = [par["room"]]
             low = self.tight.low
             if low.size:  # lower limits: −Δx_µ + slope Δx_σ² ≤ room below
                 par["room_low"] = cp.Parameter((n_s, low.size), name="room_low")
-                lhs.append(-(rows @ _selector(self.tight.mu_idx[low], nx))
+                lhs.append(-(rows @ selector(self.tight.mu_idx[low], nx))
                            + cp.multiply(par["slope"][:, low], d_var[:, low]))
                 room.append(par["room_low"])
             lhs, room = (cp.hstack(lhs), cp.hstack(room)) if low.size else (lhs[0], room[0])
@@ -275,8 +275,10 @@ class ParametricQp:
     def stage_matrices(self, name: str) -> np.ndarray:
         """The dense stack ``(N, rows, cols)`` of ``A``, ``B`` or ``G`` last filled in."""
         matrix = {"A": self.A, "B": self.B, "G": self.G}[name]
-        if matrix is None or matrix.param is None:
-            return np.zeros((self.nlp.N, *(matrix.shape if matrix else (0, 0))))
+        if matrix is None:  # no path constraints
+            return np.zeros((self.nlp.N, 0, 0))
+        if matrix.param is None:  # no structural nonzeros
+            return np.zeros((self.nlp.N, *matrix.shape))
         return matrix.dense(self.value_of(matrix.param))
 
     def predicted_change(self) -> float:
@@ -316,9 +318,3 @@ class ParametricQp:
                           or not np.all(np.isfinite(self.dU_value))):
             status = Status.NUMERICAL_ERROR
         return status, time.perf_counter() - t0, msg
-
-def _selector(idx: np.ndarray, n: int) -> np.ndarray:
-    """Constant ``(n, len(idx))`` matrix ``S`` with ``(M S)[:, j] = M[:, idx[j]]``."""
-    S = np.zeros((n, idx.size))
-    S[idx, np.arange(idx.size)] = 1.0
-    return S

@@ -97,6 +97,12 @@ def psd_rank_bound(pattern: ca.Sparsity, block: np.ndarray) -> int:
     return int(block.size - len(chosen))
 
 
+def selector(idx: np.ndarray, n: int) -> sp.csr_matrix:
+    """Constant ``(n, len(idx))`` 0/1 matrix ``S`` with ``(M S)[:, j] = M[:, idx[j]]``."""
+    idx = np.asarray(idx, dtype=int)
+    return sp.csr_matrix((np.ones(idx.size), (idx, np.arange(idx.size))), shape=(n, idx.size))
+
+
 class SparseStageMatrix:
     """``N`` matrices of one sparsity pattern as a cvxpy ``(N, nnz)`` parameter.
 
@@ -111,13 +117,10 @@ class SparseStageMatrix:
         self.rows, self.cols = (np.asarray(v, dtype=int) for v in pattern.get_triplet())
         nnz = self.rows.size
         self.param = cp.Parameter((n_stages, nnz), name=name) if nnz else None
-        ones = np.ones(nnz)
         #: ``V @ pick`` gathers column ``cols[j]`` of ``V`` into column ``j``
-        self._pick = sp.csr_matrix((ones, (self.cols, np.arange(nnz))),
-                                   shape=(self.shape[1], nnz))
+        self._pick = selector(self.cols, self.shape[1])
         #: ``W @ scatter`` sums column ``j`` of ``W`` into column ``rows[j]``
-        self._scatter = sp.csr_matrix((ones, (np.arange(nnz), self.rows)),
-                                      shape=(nnz, self.shape[0]))
+        self._scatter = selector(self.rows, self.shape[0]).T.tocsr()
 
     def times(self, V: Any) -> Any:
         """The expression whose row ``k`` is ``M_k V[k]`` for a ``(N, ncols)`` expression ``V``."""
