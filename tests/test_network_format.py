@@ -50,6 +50,29 @@ def _mean_rate(problem, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return f.ravel()[list(ocp.state_groups["level_mean"])]
 
 
+# ------------------------------------------------------------------ names
+@pytest.mark.parametrize("bad", ["", "\n", "P\t1", "a\x00b", "x\x7f"])
+@pytest.mark.parametrize("where", ["pool", "gate", "network"])
+def test_empty_names_or_names_with_control_characters_are_one_line_errors(bad, where):
+    data = _network(_pool("A", 0.0), _pool("B", 1.0))
+    if where == "pool":
+        data["pools"][1]["name"] = bad
+        data["gates"][1]["to"] = bad
+    elif where == "gate":
+        data["gates"][0]["name"] = bad
+    else:
+        data["name"] = bad
+    with pytest.raises(ConfigError, match="control characters") as info:
+        Network.from_dict(data)
+    assert "\n" not in str(info.value)
+
+
+def test_names_with_spaces_punctuation_and_unicode_are_accepted():
+    data = _network(_pool("Pool 1 (head)", 0.0), _pool("Bassin-2", 1.0))
+    data["name"] = "Canal d'essai – ouest"
+    assert Network.from_dict(data).pool_names == ["Pool 1 (head)", "Bassin-2"]
+
+
 # ------------------------------------------------------------------ units
 @pytest.mark.parametrize(("units", "needle"), [("imperial", "'units'"), (3, "'units'"),
                                                (["si"], "'units'")])

@@ -60,6 +60,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -78,6 +79,16 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 OUTSIDE = "outside"
+#: a pool's, gate's or network's name: it appears in messages, reports and column
+#: names, so it must be non-empty and free of control characters (newlines, tabs, …)
+def _plain_name(value: str) -> str:
+    if not value or any(ord(c) < 32 or ord(c) == 127 for c in value):
+        raise ValueError(f"name {value!r} must be non-empty and without control characters "
+                         "(newlines, tabs, …); use letters, digits, spaces or punctuation")
+    return value
+
+
+Name = Annotated[str, AfterValidator(_plain_name)]
 Point = Annotated[list[float], Field(min_length=2, max_length=2)]
 #: one entry ``[t, q]`` of an offtake schedule: from time t (s) on, withdraw q
 ScheduleEntry = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -85,7 +96,7 @@ ScheduleEntry = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 class PoolSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
-    name: str
+    name: Name
     position: Point
     #: plan area; the gate flows enter the levels divided by it (4.4), so its inverse
     #: must be a finite number
@@ -147,9 +158,9 @@ class PoolSpec(BaseModel):
 class GateSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False,
                               strict=True)
-    name: str
-    from_: str = Field(alias="from")
-    to: str
+    name: Name
+    from_: Name = Field(alias="from")
+    to: Name
     flow_min: float = GATE_DEFAULTS["flow_min"]
     flow_max: float = GATE_DEFAULTS["flow_max"]
     #: largest change of the gate's flow per second (flow units per s); the controller
@@ -168,7 +179,7 @@ class GateSpec(BaseModel):
 
 class NetworkSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
-    name: str
+    name: Name
     description: str = ""
     #: "si" (lengths and levels m, flows m³/s, areas m², time s) or "abstract" (the
     #: thesis' unitless values; files without the field are abstract)
